@@ -1,0 +1,3 @@
+from biroad.cli.main import main
+
+raise SystemExit(main())

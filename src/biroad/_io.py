@@ -1,0 +1,33 @@
+"""Small file helpers: atomic writes, so an interrupted run never leaves a half-written file."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str, *, overwrite: bool = True) -> Path:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename.
+
+    With ``overwrite=False`` an existing file is never replaced (``FileExistsError``).
+    """
+    path = Path(path)
+    if not overwrite and path.exists():
+        raise FileExistsError(
+            f"{path} exists and would be overwritten; choose another path or pass overwrite=True"
+        )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        if not overwrite and path.exists():  # appeared while we were writing
+            raise FileExistsError(f"{path} appeared while writing; refusing to overwrite it")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
