@@ -1,0 +1,94 @@
+"""The ``biroad`` command line: thin wrappers that parse arguments and call the library."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from biroad import __version__
+
+# Subcommands whose work is planned but not in this release: each says where it comes from and exits
+# non-zero instead of pretending to do something.
+PLANNED: dict[str, str] = {
+    "sim-demo": "the role-configurable MuJoCo suite (part 1)",
+    "collect": "demonstration datasets (collection, compositions, evaluation episodes)",
+    "train": "the 3D flow-matching actor and the trainer",
+    "eval": "the 3D flow-matching actor and the evaluator",
+    "bench": "the 3D flow-matching actor and the first end-to-end benchmark",
+}
+
+
+def _planned(name: str) -> Callable[[argparse.Namespace], int]:
+    def run(args: argparse.Namespace) -> int:
+        print(
+            f"biroad {name}: not available in biroad {__version__} yet; it arrives with "
+            f"{PLANNED[name]}. Nothing was run.",
+            file=sys.stderr,
+        )
+        return 3
+
+    return run
+
+
+def _report(args: argparse.Namespace) -> int:
+    from biroad.eval.report import per_task_table, summary_table, write_report
+    from biroad.eval.results import Results
+
+    results = Results.load(args.results)
+    if len(results) == 0:
+        raise ValueError(f"{args.results} holds no records; nothing to render")
+    show_ci = not args.no_ci
+    print(summary_table(results, fmt=args.format, show_ci=show_ci))
+    print(per_task_table(results, fmt=args.format))
+    if args.out is not None:
+        written = write_report(results, args.out, show_ci=show_ci, plot=not args.no_plot)
+        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="biroad",
+        description="Role-adaptive bimanual robot learning: benchmark, policies, metrics.",
+    )
+    parser.add_argument("--version", action="version", version=f"biroad {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    rep = sub.add_parser(
+        "report",
+        help="render a results file as the paper's tables (Markdown/LaTeX/TSV) and a bar plot",
+        description="Render a results file (schema: biroad.eval.results) in the paper's layouts.",
+    )
+    rep.add_argument("results", help="path of a results JSON file")
+    rep.add_argument(
+        "--format",
+        choices=("markdown", "latex", "tsv"),
+        default="markdown",
+        help="format printed to stdout (default: markdown)",
+    )
+    rep.add_argument("--out", default=None, help="also write every format and per_task.png here")
+    rep.add_argument("--no-ci", action="store_true", help="leave confidence intervals out")
+    rep.add_argument("--no-plot", action="store_true", help="with --out: skip the PNG plot")
+    rep.set_defaults(func=_report)
+
+    for name, what in PLANNED.items():
+        p = sub.add_parser(name, help=f"(not yet available: {what})", add_help=False)
+        p.set_defaults(func=_planned(name), accepts_any=True)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra and not getattr(args, "accepts_any", False):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    try:
+        return int(args.func(args))
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
+        print(f"biroad {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,54 @@
+"""Tests of the ``biroad`` command line."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from biroad import __version__
+from biroad.cli.main import PLANNED, main
+from tests.eval.test_report import paper_results
+
+
+def test_console_script_is_installed():
+    exe = shutil.which("biroad")
+    assert exe is not None, "the 'biroad' console script is not on PATH; is the package installed?"
+    out = subprocess.run([exe, "--version"], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == f"biroad {__version__}"
+
+
+def test_python_dash_m():
+    out = subprocess.run([sys.executable, "-m", "biroad", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "report" in out.stdout
+
+
+@pytest.mark.parametrize("name", sorted(PLANNED))
+def test_planned_commands_say_so_and_fail(name, capsys):
+    code = main([name, "--tasks", "all", "--out", "x"])
+    captured = capsys.readouterr()
+    assert code != 0
+    assert "not available" in captured.err and "Nothing was run" in captured.err
+    assert captured.out == ""  # never made-up output
+
+
+def test_report_prints_and_writes(tmp_path, capsys):
+    path = paper_results(outcomes=True).save(tmp_path / "results.json")
+    assert main(["report", str(path), "--out", str(tmp_path / "out")]) == 0
+    captured = capsys.readouterr()
+    assert "81.25 [" in captured.out and "| Method | Handover |" in captured.out
+    assert (tmp_path / "out" / "summary.tex").is_file()
+    assert (tmp_path / "out" / "per_task.png").is_file()
+    assert main(["report", str(path), "--format", "latex", "--no-ci"]) == 0
+    assert r"\toprule" in capsys.readouterr().out
+
+
+def test_report_errors_are_clear(tmp_path, capsys):
+    assert main(["report", str(tmp_path / "missing.json")]) == 2
+    assert "no results file" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    assert main(["report", str(bad)]) == 2
+    assert "not valid JSON" in capsys.readouterr().err
