@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -14,8 +15,9 @@ from tests.eval.test_report import paper_results
 
 
 def test_console_script_is_installed():
-    exe = shutil.which("biroad")
-    assert exe is not None, "the 'biroad' console script is not on PATH; is the package installed?"
+    # the script sits next to the interpreter of the environment biroad is installed in
+    exe = shutil.which("biroad", path=str(Path(sys.executable).parent))
+    assert exe is not None, f"no 'biroad' console script beside {sys.executable}; is biroad installed?"
     out = subprocess.run([exe, "--version"], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == f"biroad {__version__}"
 
