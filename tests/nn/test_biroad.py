@@ -268,6 +268,7 @@ def _ddp_worker(rank: int, world: int, port: int, state: dict, x: torch.Tensor, 
         (ddp(shard) ** 2).mean().backward()
         if rank == 0:
             torch.save({n: p.grad.clone() for n, p in m.named_parameters()}, out)
+        dist.barrier()  # neither rank tears the group down while the other still uses it
     finally:
         dist.destroy_process_group()
 

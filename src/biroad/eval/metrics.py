@@ -70,8 +70,8 @@ class Interval:
 
 
 @dataclass(frozen=True)
-class TaskMetrics:
-    """The six numbers for one task (percent). ``ci`` is empty without per-episode outcomes."""
+class _Metrics:
+    """The six numbers of the paper's tables, in percent."""
 
     base: float
     rev: float
@@ -79,31 +79,31 @@ class TaskMetrics:
     hm: float
     worst: float
     gap: float
+
+    def value(self, name: str) -> float:
+        """The number named ``name`` (one of ``METRIC_NAMES``)."""
+        if name not in METRIC_NAMES:
+            raise KeyError(f"unknown metric {name!r}; known: {', '.join(METRIC_NAMES)}")
+        return float(getattr(self, name))
+
+
+@dataclass(frozen=True)
+class TaskMetrics(_Metrics):
+    """The six numbers for one task. ``ci`` is empty without per-episode outcomes."""
+
     n_base: int | None = None  # evaluation episodes, summed over training seeds (None: rates given)
     n_rev: int | None = None
     ci: Mapping[str, Interval] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
-class RoleMetrics:
+class RoleMetrics(_Metrics):
     """Task-averaged role-balanced metrics (percent), the per-task numbers and their intervals."""
 
-    base: float
-    rev: float
-    mean: float
-    hm: float
-    worst: float
-    gap: float
-    per_task: Mapping[str, TaskMetrics]
+    per_task: Mapping[str, TaskMetrics] = field(default_factory=dict)
     ci: Mapping[str, Interval] = field(default_factory=dict)  # empty without outcomes
     n_seeds: int = 1
     confidence: float = 0.95
-
-    def value(self, name: str) -> float:
-        """The aggregate named ``name`` (one of ``METRIC_NAMES``)."""
-        if name not in METRIC_NAMES:
-            raise KeyError(f"unknown metric {name!r}; known: {', '.join(METRIC_NAMES)}")
-        return float(getattr(self, name))
 
     def as_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""

@@ -234,11 +234,7 @@ def per_task_table(
         for t in [*tasks, None]:
             for side in ("base", "rev"):
                 vals = {
-                    m: (
-                        metrics[(m, c)].value(side)
-                        if t is None
-                        else getattr(metrics[(m, c)].per_task[t], side)
-                    )
+                    m: (metrics[(m, c)] if t is None else metrics[(m, c)].per_task[t]).value(side)
                     for m in present
                     if t is None or t in metrics[(m, c)].per_task
                 }
@@ -344,7 +340,7 @@ def plot_per_task(
                     src = rm if t is None else rm.per_task.get(t)
                     if src is None:
                         continue
-                    v = getattr(src, side)
+                    v = src.value(side)
                     ci = src.ci.get(side) if src.ci else None
                     xs.append(i - 0.4 + width * (2 * j + k + 0.5))
                     ys.append(v)

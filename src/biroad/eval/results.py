@@ -372,8 +372,8 @@ def _average(items: Sequence[RoleMetrics]) -> RoleMetrics:
         return float(sum(get(m) for m in items) / len(items))
 
     per_task = {
-        t: TaskMetrics(**{n: mean_of(lambda m, t=t, n=n: getattr(m.per_task[t], n)) for n in METRIC_NAMES})
+        t: TaskMetrics(**{n: mean_of(lambda m, t=t, n=n: m.per_task[t].value(n)) for n in METRIC_NAMES})
         for t in tasks
     }
-    agg = {n: mean_of(lambda m, n=n: getattr(m, n)) for n in METRIC_NAMES}
+    agg = {n: mean_of(lambda m, n=n: m.value(n)) for n in METRIC_NAMES}
     return RoleMetrics(**agg, per_task=per_task, n_seeds=len(items), confidence=items[0].confidence)
