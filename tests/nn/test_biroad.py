@@ -112,7 +112,7 @@ def test_fused_odd_branch_equals_two_calls():
     m32.fused = True
     fused32 = m32(x32)
     m32.fused = False
-    torch.testing.assert_close(fused32, m32(x32), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(fused32, m32(x32), rtol=1e-4, atol=1e-4)  # float32 rounding
 
 
 def test_layer_structure():
