@@ -12,18 +12,23 @@ cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3}
 VENV=${VENV:-.venv}
 
-# System packages the project needs (Debian names). None yet: the MuJoCo suite will add its
-# headless-rendering libraries here.
-SYSTEM_PACKAGES=()
+# System packages the project needs (Debian names): Mesa's EGL and software OpenGL for headless
+# MuJoCo rendering (MUJOCO_GL=egl, the default), and OSMesa for the MUJOCO_GL=osmesa fallback.
+SYSTEM_PACKAGES=(libegl-mesa0 libgl1-mesa-dri libosmesa6)
 if ((${#SYSTEM_PACKAGES[@]})); then
   missing=()
   for pkg in "${SYSTEM_PACKAGES[@]}"; do
     dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
   done
   if ((${#missing[@]})); then
-    sudo_cmd=""; [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
-    echo "[setup] installing system packages: ${missing[*]}"
-    $sudo_cmd apt-get update -qq && $sudo_cmd apt-get install -y -qq --no-install-recommends "${missing[@]}"
+    if command -v apt-get >/dev/null 2>&1; then
+      sudo_cmd=""; [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+      echo "[setup] installing system packages: ${missing[*]}"
+      $sudo_cmd apt-get update -qq && DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq \
+        --no-install-recommends "${missing[@]}"
+    else
+      echo "[setup] warning: not a Debian system; install the equivalents of: ${missing[*]}" >&2
+    fi
   fi
 fi
 

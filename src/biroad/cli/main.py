@@ -11,7 +11,6 @@ from biroad import __version__
 # Subcommands whose work is planned but not in this release: each says where it comes from and exits
 # non-zero instead of pretending to do something.
 PLANNED: dict[str, str] = {
-    "sim-demo": "the role-configurable MuJoCo suite (part 1)",
     "collect": "demonstration datasets (collection, compositions, evaluation episodes)",
     "train": "the 3D flow-matching actor and the trainer",
     "eval": "the 3D flow-matching actor and the evaluator",
@@ -47,6 +46,37 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sim_demo(args: argparse.Namespace) -> int:
+    from biroad.sim.video import record_expert_video
+
+    out, result = record_expert_video(
+        args.task,
+        role_config=args.role_config,
+        seed=args.seed,
+        out=args.out,
+        camera=args.camera,
+        size=args.size,
+        fps=args.fps,
+        overwrite=args.overwrite,
+    )
+    left, right = result.roles
+    status = "succeeded" if result.success else f"failed ({result.failure_reason}: {result.detail})"
+    print(
+        f"{args.task} / {args.role_config} / seed {args.seed}: the expert {status} in {result.steps} "
+        f"keyposes (left arm: {left}, right arm: {right}); wrote {out}"
+    )
+    return 0 if result.success else 1
+
+
+def _tasks(args: argparse.Namespace) -> int:
+    from biroad.sim import get_task, list_tasks
+
+    for name in list_tasks():
+        cls = get_task(name)
+        print(f"{name:<24} roles: {cls.roles[0]} / {cls.roles[1]:<10} instruction: {cls.instruction!r}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="biroad",
@@ -72,6 +102,26 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-plot", action="store_true", help="with --out: skip the PNG plot")
     rep.set_defaults(func=_report)
 
+    from biroad.sim.constants import CAMERAS, FRONT, ROLE_CONFIGS
+
+    demo = sub.add_parser(
+        "sim-demo",
+        help="write a video of a task's scripted expert (.mp4 or .gif)",
+        description="Film the scripted expert of one episode, so you can watch a task.",
+    )
+    demo.add_argument("task", help="task name (see 'biroad tasks')")
+    demo.add_argument("--role-config", choices=ROLE_CONFIGS, default="base", help="role configuration")
+    demo.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    demo.add_argument("--out", default="demo.mp4", help="video file, .mp4 or .gif (default demo.mp4)")
+    demo.add_argument("--camera", choices=CAMERAS, default=FRONT, help="camera to film from")
+    demo.add_argument("--size", type=int, default=256, help="image size in pixels (default 256)")
+    demo.add_argument("--fps", type=int, default=25, help="frames per second of simulated time")
+    demo.add_argument("--overwrite", action="store_true", help="replace an existing video file")
+    demo.set_defaults(func=_sim_demo)
+
+    tasks = sub.add_parser("tasks", help="list the registered task families")
+    tasks.set_defaults(func=_tasks)
+
     for name, what in PLANNED.items():
         p = sub.add_parser(name, help=f"(not yet available: {what})", add_help=False)
         p.set_defaults(func=_planned(name), accepts_any=True)
@@ -85,8 +135,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(args.func(args))
-    except (ValueError, FileNotFoundError, FileExistsError) as e:
-        print(f"biroad {args.command}: error: {e}", file=sys.stderr)
+    except (ValueError, KeyError, FileNotFoundError, FileExistsError) as e:
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else e  # KeyError's str() adds quotes
+        print(f"biroad {args.command}: error: {msg}", file=sys.stderr)
         return 2
 
 

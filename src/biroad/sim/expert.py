@@ -1,0 +1,103 @@
+"""Running a task's scripted expert on one episode."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from biroad.sim import constants as C
+from biroad.sim.env import BimanualEnv
+
+__all__ = ["ExpertResult", "run_expert"]
+
+
+@dataclass
+class ExpertResult:
+    """What the expert did in episode ``(task, role_config, seed)``.
+
+    ``keyposes[k]`` is the world-frame action ``(2, 8)`` (rows: left, right arm) executed at step ``k``;
+    ``observations[k]`` is the observation it was chosen from, so ``(observations[k], keyposes[k])`` is
+    one training transition; ``observations[-1]`` is the final observation (``K + 1`` in all, when
+    cameras were given; empty otherwise).
+    """
+
+    task: str
+    role_config: str
+    seed: int
+    success: bool
+    failure_reason: str | None
+    keyposes: np.ndarray  # (K, 2, 8) float64
+    roles: tuple[str, str]
+    instruction: str
+    observations: list[dict[str, np.ndarray]] = field(default_factory=list)
+    detail: str = ""
+
+    @property
+    def steps(self) -> int:
+        return len(self.keyposes)
+
+
+def run_expert(
+    task: str,
+    *,
+    role_config: str,
+    seed: int,
+    cameras: Sequence[str] = (),
+    image_size: int = C.DEFAULT_IMAGE_SIZE,
+    env: BimanualEnv | None = None,
+) -> ExpertResult:
+    """Run the scripted expert of ``task`` on episode ``(role_config, seed)``.
+
+    Args:
+        cameras: cameras to record at every keypose (none by default: fast).
+        env: an environment of that task and configuration to reuse (its cameras and image size are
+            used); one is built when None.
+    """
+    own = env is None
+    if env is None:
+        env = BimanualEnv(task, role_config=role_config, cameras=cameras, image_size=image_size)
+    elif env.task_name != task or env.role_config != role_config:
+        raise ValueError(
+            f"env is {env.task_name}/{env.role_config}, asked to run the expert of {task}/{role_config}"
+        )
+    try:
+        obs, info = env.reset(seed=seed)
+        record = bool(env.cameras)
+        observations: list[dict[str, Any]] = [obs] if record else []
+        keyposes: list[np.ndarray] = []
+        sim = env.sim
+        success, failure, detail = False, None, ""
+        expert = sim.task.expert(sim.view, sim.scene)
+        for by_role in expert:
+            if len(keyposes) >= env.max_steps:
+                failure, detail = C.TIMEOUT, f"the expert needs more than {env.max_steps} keyposes"
+                break
+            action = sim.view.to_action(by_role)
+            keyposes.append(action)
+            obs, _, terminated, truncated, info = env.step(action)
+            if record:
+                observations.append(obs)
+            success, failure, detail = info["success"], info["failure_reason"], info["failure_detail"]
+            if terminated or truncated:
+                break
+        else:
+            if not success and failure is None:
+                failure, detail = "expert_incomplete", "the expert finished its keyposes without success"
+        return ExpertResult(
+            task=task,
+            role_config=role_config,
+            seed=seed,
+            success=bool(success),
+            failure_reason=None if success else failure,
+            keyposes=np.array(keyposes, dtype=np.float64).reshape(-1, 2, C.KEYPOSE_DIM),
+            roles=sim.roles,
+            instruction=sim.task.instruction,
+            observations=observations,
+            detail=detail,
+        )
+    finally:
+        if own:
+            env.close()

@@ -1,0 +1,108 @@
+"""RLBench-style grasping: closing a gripper on a graspable object attaches it; opening releases it.
+
+For every (arm, graspable body) pair the scene holds an inactive weld equality. When a gripper has
+closed, the graspable body that both finger pads touch is attached by activating its weld with the
+current relative pose (so nothing jumps); opening the gripper deactivates it. Graspable bodies can be
+free objects or parts of articulated ones (a drawer with its handle).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from biroad.sim.workcell import Workcell
+
+WELD_SOLREF = (0.004, 1.0)  # stiff: the object follows the hand within a millimetre
+
+
+def weld_name(arm: int, body: str) -> str:
+    return f"grasp/{'left' if arm == 0 else 'right'}/{body}"
+
+
+def add_grasp_welds(spec: mujoco.MjSpec, graspables: list[str]) -> None:
+    """Add the inactive welds between both hands and every graspable body (before compiling)."""
+    for arm, prefix in enumerate(("left/", "right/")):
+        for body in graspables:
+            eq = spec.add_equality(
+                name=weld_name(arm, body),
+                type=mujoco.mjtEq.mjEQ_WELD,
+                objtype=mujoco.mjtObj.mjOBJ_BODY,
+                name1=f"{prefix}hand",
+                name2=body,
+            )
+            eq.active = False
+            eq.solref = list(WELD_SOLREF)
+
+
+class GraspManager:
+    """Which arm holds which graspable body, and the welds that make it so."""
+
+    def __init__(self, cell: Workcell, graspables: list[str]) -> None:
+        m = cell.model
+        self.cell = cell
+        self.bodies = [m.body(b).id for b in graspables]
+        self.names = {m.body(b).id: b for b in graspables}
+        self.eq = {
+            (arm, m.body(b).id): m.equality(weld_name(arm, b)).id for arm in (0, 1) for b in graspables
+        }
+        self.geom_body = m.geom_bodyid
+        self.holding: list[int | None] = [None, None]
+        self.first_grasper: dict[int, int] = {}  # body -> the arm that attached it first this episode
+
+    def reset(self) -> None:
+        self.cell.data.eq_active[:] = self.cell.model.eq_active0
+        for key in self.eq.values():
+            self.cell.data.eq_active[key] = 0
+        self.holding = [None, None]
+        self.first_grasper = {}
+
+    def held_by(self, body: int) -> list[int]:
+        """Arms holding ``body``."""
+        return [arm for arm in (0, 1) if self.holding[arm] == body]
+
+    def touched_by_both_fingers(self, arm: int) -> int | None:
+        """The graspable body whose geoms both finger pads of ``arm`` touch, if any."""
+        d = self.cell.data
+        f1, f2 = self.cell.arms[arm].finger_geoms
+        touched: list[set[int]] = [set(), set()]
+        for i in range(d.ncon):
+            c = d.contact[i]
+            for g_finger, g_other in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
+                body = int(self.geom_body[g_other])
+                if body not in self.names:
+                    continue
+                if g_finger in f1:
+                    touched[0].add(body)
+                elif g_finger in f2:
+                    touched[1].add(body)
+        both = touched[0] & touched[1]
+        if not both:
+            return None
+        return min(both)  # deterministic if (unusually) two bodies qualify
+
+    def attach(self, arm: int, body: int) -> None:
+        m, d = self.cell.model, self.cell.data
+        hand = self.cell.arms[arm].hand_body
+        eq = self.eq[(arm, body)]
+        # relpose: the pose of the object in the hand frame, so the weld holds the current pose
+        r_hand = d.xmat[hand].reshape(3, 3)
+        rel_pos = r_hand.T @ (d.xpos[body] - d.xpos[hand])
+        q_rel = np.empty(4)
+        q_hand_inv = np.empty(4)
+        mujoco.mju_negQuat(q_hand_inv, d.xquat[hand])
+        mujoco.mju_mulQuat(q_rel, q_hand_inv, d.xquat[body])
+        m.eq_data[eq, 0:3] = 0.0  # anchor at the object's origin
+        m.eq_data[eq, 3:6] = rel_pos
+        m.eq_data[eq, 6:10] = q_rel
+        m.eq_data[eq, 10] = 1.0  # torque scale
+        d.eq_active[eq] = 1
+        self.holding[arm] = body
+        self.first_grasper.setdefault(body, arm)
+
+    def release(self, arm: int) -> None:
+        body = self.holding[arm]
+        if body is None:
+            return
+        self.cell.data.eq_active[self.eq[(arm, body)]] = 0
+        self.holding[arm] = None

@@ -1,0 +1,137 @@
+"""Every registered task x configuration: builds, resets deterministically, the expert succeeds,
+observations have the documented shapes, roles flip, reversed scenes mirror base scenes."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from biroad import sim
+from biroad.sim import constants as C
+from biroad.sim.env import BimanualSim, episode_rng
+from biroad.sim.geometry import mat_to_quat, mirror_pos, mirror_quat
+
+TASKS = sim.list_tasks()
+CASES = [(t, c) for t in TASKS for c in C.ROLE_CONFIGS]
+EXPERT_SEEDS = (0, 1, 2)
+
+
+def test_part_one_tasks_are_registered():
+    assert {"handover", "put_item_in_drawer", "pick_up_plate"} <= set(TASKS)
+
+
+@pytest.fixture(scope="module")
+def envs():
+    made: dict[tuple[str, str], sim.BimanualEnv] = {}
+
+    def get(task: str, cfg: str) -> sim.BimanualEnv:
+        if (task, cfg) not in made:
+            made[(task, cfg)] = sim.make(task, role_config=cfg, image_size=64)
+        return made[(task, cfg)]
+
+    yield get
+    for env in made.values():
+        env.close()
+
+
+@pytest.mark.parametrize(("task", "cfg"), CASES)
+def test_observation_shapes_and_dtypes(envs, task, cfg):
+    env = envs(task, cfg)
+    obs, info = env.reset(seed=5)
+    n, h = len(C.DEFAULT_CAMERAS), 64
+    expected = {
+        C.RGB: ((n, 3, h, h), np.uint8),
+        C.DEPTH: ((n, h, h), np.float32),
+        C.PCD: ((n, 3, h, h), np.float32),
+        C.INTRINSICS: ((n, 3, 3), np.float32),
+        C.EXTRINSICS: ((n, 4, 4), np.float32),
+        C.PROPRIO: ((2, 8), np.float32),
+        C.STATE: ((len(env.state_names),), np.float32),
+    }
+    assert set(obs) == set(expected)
+    for key, (shape, dtype) in expected.items():
+        assert obs[key].shape == shape, key
+        assert obs[key].dtype == dtype, key
+        assert np.isfinite(obs[key]).all(), key
+    assert env.observation_space.contains(obs)
+    assert obs[C.RGB].std() > 5  # the images show something
+    assert (obs[C.DEPTH] > 0.01).all()
+    # proprio: unit quaternions, grippers open at the start
+    np.testing.assert_allclose(np.linalg.norm(obs[C.PROPRIO][:, 3:7], axis=1), 1.0, atol=1e-5)
+    assert (obs[C.PROPRIO][:, 7] == 1).all()
+    assert info["instruction"] == env.sim.task.instruction and info["seed"] == 5
+
+
+@pytest.mark.parametrize(("task", "cfg"), CASES)
+def test_reset_is_deterministic(task, cfg, envs):
+    env = envs(task, cfg)
+    a, _ = env.reset(seed=11)
+    other = sim.make(task, role_config=cfg, image_size=64)  # a fresh simulator
+    b, _ = other.reset(seed=11)
+    other.close()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    c, _ = env.reset(seed=12)
+    assert not np.array_equal(a[C.STATE], c[C.STATE])
+
+
+@pytest.mark.parametrize(("task", "cfg"), CASES)
+def test_expert_succeeds_without_warnings(task, cfg):
+    env = sim.make(task, role_config=cfg, cameras=())
+    for seed in EXPERT_SEEDS:
+        result = sim.run_expert(task, role_config=cfg, seed=seed, env=env)
+        assert result.success, (seed, result.failure_reason, result.detail)
+        assert result.keyposes.shape == (result.steps, 2, 8)
+        assert env.sim.warnings() == {}, env.sim.warnings()
+    again = sim.run_expert(task, role_config=cfg, seed=EXPERT_SEEDS[-1], env=env)
+    np.testing.assert_array_equal(again.keyposes, result.keyposes)  # the same seed, the same episode
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_roles_flip_between_configurations(task):
+    r0, r1 = sim.get_task(task).roles
+    base = BimanualSim(task, C.BASE)
+    rev = BimanualSim(task, C.REVERSED)
+    assert base.roles == (r0, r1)
+    assert rev.roles == (r1, r0)
+    assert base.view.arm(0) == 0 and rev.view.arm(0) == 1
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_reversed_scene_is_the_mirror_image_of_the_base_scene(task):
+    base, rev = BimanualSim(task, C.BASE), BimanualSim(task, C.REVERSED)
+    for seed in range(5):
+        # the same draw placed in both configurations: every object mirrors exactly about y = 0
+        for s in (base, rev):
+            s.reset(0)
+            s.scene = s.task.sample(episode_rng(task, C.BASE, seed))
+            s.task.place(s.view, s.scene)
+            mujoco.mj_forward(s.model, s.cell.data)
+        for body in base.task.state_bodies:
+            bid = base.model.body(body).id
+            np.testing.assert_allclose(
+                rev.cell.data.xpos[bid], mirror_pos(base.cell.data.xpos[bid]), atol=1e-9
+            )
+            q_base = mat_to_quat(base.cell.data.xmat[bid].reshape(3, 3))
+            q_rev = mat_to_quat(rev.cell.data.xmat[bid].reshape(3, 3))
+            assert abs(q_rev @ mirror_quat(q_base)) == pytest.approx(1.0, abs=1e-9)
+            # and the reversed view reads the base-frame pose back
+            np.testing.assert_allclose(rev.view.body_pos(body), base.view.body_pos(body), atol=1e-9)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_reversed_distribution_mirrors_base_distribution(task):
+    # independent seeds: the object positions of the two configurations are mirror distributions
+    base, rev = BimanualSim(task, C.BASE), BimanualSim(task, C.REVERSED)
+    body = base.task.state_bodies[-1]
+    bid = base.model.body(body).id
+    ys = {C.BASE: [], C.REVERSED: []}
+    for seed in range(40):
+        for s, cfg in ((base, C.BASE), (rev, C.REVERSED)):
+            s.reset(seed)
+            ys[cfg].append(s.cell.data.xpos[bid][1])
+    yb, yr = np.array(ys[C.BASE]), -np.array(ys[C.REVERSED])
+    spread = max(yb.std(), 0.01)
+    assert abs(yb.mean() - yr.mean()) < 0.6 * spread + 0.01
+    assert not np.allclose(yb, yr)  # the streams are independent, not copies
