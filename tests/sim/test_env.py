@@ -232,3 +232,12 @@ def test_sim_demo_writes_a_video(tmp_path, capsys, suffix):
     # never overwritten silently
     assert main(["sim-demo", "handover", "--out", str(out), "--size", "64"]) == 2
     assert "exists" in capsys.readouterr().err
+
+
+@pytest.mark.filterwarnings("ignore:.*Box observation space:UserWarning")
+def test_passes_gymnasiums_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    e = sim.make("pick_up_plate", image_size=32)
+    check_env(e, skip_render_check=True)
+    e.close()

@@ -26,12 +26,21 @@ import numpy as np
 
 _CV_FROM_GL = np.diag([1.0, -1.0, -1.0])  # MuJoCo/OpenGL camera axes (y up, looking along -z) -> OpenCV
 _LIVE: weakref.WeakSet = weakref.WeakSet()  # renderers to free before the interpreter shuts down
+_ATEXIT = [False]
 
 
-@atexit.register
 def _close_all() -> None:
     for renderer in list(_LIVE):
-        renderer.close()
+        with contextlib.suppress(Exception):
+            renderer.close()
+
+
+def _register_close_at_exit() -> None:
+    # atexit runs last-registered first: registering after the GL backend was imported (which
+    # registers its own clean-up) frees our contexts while the display is still there
+    if not _ATEXIT[0]:
+        atexit.register(_close_all)
+        _ATEXIT[0] = True
 
 
 def _gl_context_class():
@@ -84,6 +93,7 @@ class Renderer:
         self.model = model
         self.width, self.height = width, height
         self._gl = _gl_context_class()(width, height)
+        _register_close_at_exit()
         self._gl.make_current()
         self._scene = mujoco.MjvScene(model, maxgeom=2000)
         self._opt = mujoco.MjvOption()
