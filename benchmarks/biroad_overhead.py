@@ -31,9 +31,7 @@ def fwd_bwd(module: nn.Module, x: torch.Tensor) -> Callable[[], None]:
     return run
 
 
-def time_interleaved(
-    fns: dict[str, Callable[[], None]], rounds: int, min_time: float = 0.2
-) -> dict[str, float]:
+def time_interleaved(fns: dict[str, Callable[[], None]], rounds: int, min_time: float = 0.2) -> dict[str, float]:
     """Median seconds per call of each function, measured in alternating rounds."""
     for fn in fns.values():  # warm-up
         for _ in range(3):
@@ -60,9 +58,7 @@ def transformer_layer(width: int, heads: int, ff: int) -> nn.Module:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--rounds", type=int, default=7, help="interleaved timing rounds")
     parser.add_argument("--width", type=int, default=120, help="feature width C (3DFA: 120)")
@@ -106,8 +102,7 @@ def main() -> None:
         x = torch.randn(positions, 2, width, requires_grad=True)
         t = time_interleaved({"fused": fwd_bwd(fused, x), "two": fwd_bwd(two, x)}, args.rounds)
         print(
-            f"{width:>6}{positions:>11}{1e3 * t['fused']:>10.3f}{1e3 * t['two']:>13.3f}"
-            f"{t['two'] / t['fused']:>9.2f}x"
+            f"{width:>6}{positions:>11}{1e3 * t['fused']:>10.3f}{1e3 * t['two']:>13.3f}{t['two'] / t['fused']:>9.2f}x"
         )
     n = sum(p.numel() for p in BiRoAD(c).parameters())
     n_layer = sum(p.numel() for p in transformer_layer(c, 8, c).parameters())

@@ -56,9 +56,7 @@ def camera_ms(env: sim.BimanualEnv, reps: int = 100) -> tuple[float, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=100, help="expert episodes per task and configuration")
     parser.add_argument("--timed-episodes", type=int, default=10, help="episodes timed with cameras")
     parser.add_argument("--tasks", nargs="*", default=None, help="tasks (default: all registered)")
@@ -94,9 +92,7 @@ def main() -> None:
                 steps.append(res.steps)
             env.close()
             fast = sim.make(task, role_config=cfg, cameras=())
-            ok = sum(
-                sim.run_expert(task, role_config=cfg, seed=s, env=fast).success for s in range(args.seeds)
-            )
+            ok = sum(sim.run_expert(task, role_config=cfg, seed=s, env=fast).success for s in range(args.seeds))
             per_ep, k = float(np.mean(times)), float(np.mean(steps))
             print(
                 f"| {task} | {cfg} | {rate:,.0f} | {render_ms:.2f} | {pcd_ms:.2f} | {per_ep:.3f} | {k:.1f} | "

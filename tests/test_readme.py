@@ -8,7 +8,12 @@ from pathlib import Path
 import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
-BLOCKS = re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), flags=re.S)
+# every Python block runs, except those that say they need data collected first
+BLOCKS = [
+    b
+    for b in re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), flags=re.S)
+    if not b.startswith("# needs ")
+]
 
 
 def test_readme_has_examples():

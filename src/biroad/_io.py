@@ -14,9 +14,7 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, *, overwrite: boo
     """
     path = Path(path)
     if not overwrite and path.exists():
-        raise FileExistsError(
-            f"{path} exists and would be overwritten; choose another path or pass overwrite=True"
-        )
+        raise FileExistsError(f"{path} exists and would be overwritten; choose another path or pass overwrite=True")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

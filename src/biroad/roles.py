@@ -15,7 +15,5 @@ ARMS: tuple[str, ...] = ("left", "right")
 def check_role_config(role_config: str) -> str:
     """Return ``role_config`` if it is known, else raise a ``ValueError`` naming the known ones."""
     if role_config not in ROLE_CONFIGS:
-        raise ValueError(
-            f"unknown role configuration {role_config!r}; expected one of {', '.join(ROLE_CONFIGS)}"
-        )
+        raise ValueError(f"unknown role configuration {role_config!r}; expected one of {', '.join(ROLE_CONFIGS)}")
     return role_config

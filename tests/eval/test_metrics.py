@@ -147,9 +147,7 @@ def test_bootstrap_interval_covers_the_true_mean():
     rng = np.random.default_rng(7)
     true = {
         t: (b, r)
-        for t, b, r in zip(
-            "abcdefgh", [90, 80, 60, 50, 70, 30, 95, 55], [40, 20, 60, 75, 10, 35, 80, 50], strict=True
-        )
+        for t, b, r in zip("abcdefgh", [90, 80, 60, 50, 70, 30, 95, 55], [40, 20, 60, 75, 10, 35, 80, 50], strict=True)
     }
     true_mean = float(np.mean([(b + r) / 2 for b, r in true.values()]))
     hits = 0

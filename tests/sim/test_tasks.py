@@ -110,9 +110,7 @@ def test_reversed_scene_is_the_mirror_image_of_the_base_scene(task):
             mujoco.mj_forward(s.model, s.cell.data)
         for body in base.task.state_bodies:
             bid = base.model.body(body).id
-            np.testing.assert_allclose(
-                rev.cell.data.xpos[bid], mirror_pos(base.cell.data.xpos[bid]), atol=1e-9
-            )
+            np.testing.assert_allclose(rev.cell.data.xpos[bid], mirror_pos(base.cell.data.xpos[bid]), atol=1e-9)
             q_base = mat_to_quat(base.cell.data.xmat[bid].reshape(3, 3))
             q_rev = mat_to_quat(rev.cell.data.xmat[bid].reshape(3, 3))
             assert abs(q_rev @ mirror_quat(q_base)) == pytest.approx(1.0, abs=1e-9)

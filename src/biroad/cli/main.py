@@ -11,7 +11,6 @@ from biroad import __version__
 # Subcommands whose work is planned but not in this release: each says where it comes from and exits
 # non-zero instead of pretending to do something.
 PLANNED: dict[str, str] = {
-    "collect": "demonstration datasets (collection, compositions, evaluation episodes)",
     "train": "the 3D flow-matching actor and the trainer",
     "eval": "the 3D flow-matching actor and the evaluator",
     "bench": "the 3D flow-matching actor and the first end-to-end benchmark",
@@ -68,6 +67,33 @@ def _sim_demo(args: argparse.Namespace) -> int:
     return 0 if result.success else 1
 
 
+def _collect(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from biroad.data import CollectConfig, collect, open_dataset, resolve_tasks, store_path
+
+    cfg = CollectConfig(
+        tasks=resolve_tasks(args.tasks),
+        out=Path(args.out),
+        train_episodes=args.train_episodes,
+        val_episodes=args.val_episodes,
+        cameras=tuple(args.cameras),
+        image_size=args.image_size,
+        workers=args.workers,
+        splits=tuple(args.splits),
+    )
+    report = collect(cfg, progress=not args.no_progress)
+    for split in cfg.splits:
+        store = open_dataset(store_path(cfg.out, split), check_values=False)
+        print(
+            f"{split}: {report.committed[split]} episodes, {store.num_rows} rows in {store.path} "
+            f"({report.new[split]} new, {report.failures[split]} expert failures skipped this run; "
+            f"{len(store.manifest.failures)} recorded in all)"
+        )
+    print(f"done in {report.seconds:.0f} s with {cfg.workers} worker(s)")
+    return 0
+
+
 def _tasks(args: argparse.Namespace) -> int:
     from biroad.sim import get_task, list_tasks
 
@@ -102,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-plot", action="store_true", help="with --out: skip the PNG plot")
     rep.set_defaults(func=_report)
 
-    from biroad.sim.constants import CAMERAS, FRONT, ROLE_CONFIGS
+    from biroad.sim.constants import CAMERAS, DEFAULT_CAMERAS, FRONT, ROLE_CONFIGS
 
     demo = sub.add_parser(
         "sim-demo",
@@ -118,6 +144,22 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--fps", type=int, default=25, help="frames per second of simulated time")
     demo.add_argument("--overwrite", action="store_true", help="replace an existing video file")
     demo.set_defaults(func=_sim_demo)
+
+    col = sub.add_parser(
+        "collect",
+        help="record scripted-expert demonstrations into Zarr stores (train and val splits)",
+        description="Record demonstrations; resumable: run the same command again to continue.",
+    )
+    col.add_argument("--tasks", nargs="+", default=["all"], help="task names, or 'all' (default)")
+    col.add_argument("--out", required=True, help="folder for train.zarr and val.zarr")
+    col.add_argument("--workers", type=int, default=1, help="simulator processes, one per core (default 1)")
+    col.add_argument("--train-episodes", type=int, default=95, help="training pool per task and configuration")
+    col.add_argument("--val-episodes", type=int, default=10, help="validation episodes per task and configuration")
+    col.add_argument("--cameras", nargs="+", default=list(DEFAULT_CAMERAS), choices=CAMERAS, help="cameras")
+    col.add_argument("--image-size", type=int, default=128, help="image side in pixels (default 128)")
+    col.add_argument("--splits", nargs="+", default=["train", "val"], choices=("train", "val"))
+    col.add_argument("--no-progress", action="store_true", help="no progress bar")
+    col.set_defaults(func=_collect)
 
     tasks = sub.add_parser("tasks", help="list the registered task families")
     tasks.set_defaults(func=_tasks)
@@ -135,7 +177,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(args.func(args))
-    except (ValueError, KeyError, FileNotFoundError, FileExistsError) as e:
+    except (ValueError, KeyError, FileNotFoundError, FileExistsError, RuntimeError) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e  # KeyError's str() adds quotes
         print(f"biroad {args.command}: error: {msg}", file=sys.stderr)
         return 2

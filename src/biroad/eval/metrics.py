@@ -283,11 +283,7 @@ def _from_outcomes(
     point = {name: v.mean(axis=0) for name, v in per_seed.items()}  # each (T,)
 
     rng = np.random.default_rng(seed)
-    seed_idx = (
-        rng.integers(0, n_s, size=(n_bootstrap, n_s))
-        if n_s > 1
-        else np.zeros((n_bootstrap, 1), dtype=np.int64)
-    )
+    seed_idx = rng.integers(0, n_s, size=(n_bootstrap, n_s)) if n_s > 1 else np.zeros((n_bootstrap, 1), dtype=np.int64)
     boot_n = n[seed_idx]  # (B, S, T, 2)
     boot_rates = 100.0 * rng.binomial(boot_n, k[seed_idx] / n[seed_idx]) / boot_n
     boot = task_pair_metrics(boot_rates[..., 0], boot_rates[..., 1])  # each (B, S, T)

@@ -174,9 +174,7 @@ def summary_table(
         header = ["Method"]
         for c in comps:
             lab = composition_label(c)
-            header += [f"{lab} Base / Rev. ↑"] + [
-                f"{lab} {METRIC_LABELS[n]} {arrows[n]}" for n in _SUMMARY_METRICS
-            ]
+            header += [f"{lab} Base / Rev. ↑"] + [f"{lab} {METRIC_LABELS[n]} {arrows[n]}" for n in _SUMMARY_METRICS]
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(r) + " |" for r in rows]
         if show_ci and any(rm.ci for rm in metrics.values()):
@@ -192,9 +190,7 @@ def summary_table(
     rules = " ".join(rf"\cmidrule(lr){{{2 + 5 * i}-{6 + 5 * i}}}" for i in range(len(comps)))
     sub = ["Method"]
     for _ in comps:
-        sub += [r"Config.-level Avg. $\uparrow$"] + [
-            f"{METRIC_LABELS[n]} {tex_arrow[n]}" for n in _SUMMARY_METRICS
-        ]
+        sub += [r"Config.-level Avg. $\uparrow$"] + [f"{METRIC_LABELS[n]} {tex_arrow[n]}" for n in _SUMMARY_METRICS]
     lines = [
         rf"\begin{{tabular}}{{{spec}}}",
         r"\toprule",
@@ -395,9 +391,7 @@ def write_report(
     for fmt in formats:
         _check_format(fmt)
         ext = _SUFFIX[fmt]
-        written.append(
-            atomic_write_text(out_dir / f"summary.{ext}", summary_table(results, fmt=fmt, show_ci=show_ci))
-        )
+        written.append(atomic_write_text(out_dir / f"summary.{ext}", summary_table(results, fmt=fmt, show_ci=show_ci)))
         written.append(atomic_write_text(out_dir / f"per_task.{ext}", per_task_table(results, fmt=fmt)))
     if plot:
         written.append(plot_per_task(results, out_dir / "per_task.png"))

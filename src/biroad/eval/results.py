@@ -151,9 +151,7 @@ def _make_record(raw: Any, where: str) -> Record:
             raise ValueError(f"{where}: episodes must be a non-empty list of {{'success': bool}}")
         for j, ep in enumerate(episodes):
             if not isinstance(ep, Mapping) or not isinstance(ep.get("success"), bool):
-                raise ValueError(
-                    f"{where}, episode {j}: expected an object with a boolean 'success', got {ep!r:.80}"
-                )
+                raise ValueError(f"{where}, episode {j}: expected an object with a boolean 'success', got {ep!r:.80}")
         episodes = tuple(dict(ep) for ep in episodes)
         derived = 100.0 * sum(ep["success"] for ep in episodes) / len(episodes)
         if rate is not None and abs(rate - derived) > 1e-6:
@@ -290,9 +288,7 @@ class Results:
         seeds = sorted({r.train_seed for r in group})
         tasks = self._ordered(self._task_order, (r.task for r in group))
         cells: dict[tuple[str, str, int], Record] = {(r.task, r.role_config, r.train_seed): r for r in group}
-        missing = [
-            f"{t}/{c}/seed {s}" for t in tasks for c in ROLE_CONFIGS for s in seeds if (t, c, s) not in cells
-        ]
+        missing = [f"{t}/{c}/seed {s}" for t in tasks for c in ROLE_CONFIGS for s in seeds if (t, c, s) not in cells]
         if missing:
             raise ValueError(
                 f"method={method!r}, composition={composition!r} lacks records for "
@@ -300,13 +296,10 @@ class Results:
                 "both configurations for every training seed"
             )
         if all(r.episodes is not None for r in group):
-            per_task = {
-                t: tuple([cells[(t, c, s)].outcomes for s in seeds] for c in ROLE_CONFIGS) for t in tasks
-            }
+            per_task = {t: tuple([cells[(t, c, s)].outcomes for s in seeds] for c in ROLE_CONFIGS) for t in tasks}
             return role_metrics(per_task, **kwargs)
         per_seed = [
-            role_metrics({t: (cells[(t, BASE, s)].rate, cells[(t, REVERSED, s)].rate) for t in tasks})
-            for s in seeds
+            role_metrics({t: (cells[(t, BASE, s)].rate, cells[(t, REVERSED, s)].rate) for t in tasks}) for s in seeds
         ]
         return per_seed[0] if len(per_seed) == 1 else _average(per_seed)
 
@@ -334,8 +327,7 @@ class Results:
             raise ValueError(f"{source}: expected a JSON object, got {type(data).__name__}")
         if data.get("format") != RESULTS_FORMAT:
             raise ValueError(
-                f"{source}: not a biroad results file (format={data.get('format')!r}, expected "
-                f"{RESULTS_FORMAT!r})"
+                f"{source}: not a biroad results file (format={data.get('format')!r}, expected {RESULTS_FORMAT!r})"
             )
         version = data.get("schema_version")
         if version != RESULTS_SCHEMA_VERSION:
@@ -372,8 +364,7 @@ def _average(items: Sequence[RoleMetrics]) -> RoleMetrics:
         return float(sum(get(m) for m in items) / len(items))
 
     per_task = {
-        t: TaskMetrics(**{n: mean_of(lambda m, t=t, n=n: m.per_task[t].value(n)) for n in METRIC_NAMES})
-        for t in tasks
+        t: TaskMetrics(**{n: mean_of(lambda m, t=t, n=n: m.per_task[t].value(n)) for n in METRIC_NAMES}) for t in tasks
     }
     agg = {n: mean_of(lambda m, n=n: m.value(n)) for n in METRIC_NAMES}
     return RoleMetrics(**agg, per_task=per_task, n_seeds=len(items), confidence=items[0].confidence)

@@ -50,9 +50,7 @@ def episode_rng(task: str, role_config: str, seed: int) -> np.random.Generator:
     """
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
         raise ValueError(f"an episode seed is a non-negative int, got {seed!r}")
-    return np.random.default_rng(
-        np.random.SeedSequence([int(seed), task_seed_key(task), _CONFIG_SALT[role_config]])
-    )
+    return np.random.default_rng(np.random.SeedSequence([int(seed), task_seed_key(task), _CONFIG_SALT[role_config]]))
 
 
 class BimanualSim:
@@ -113,9 +111,7 @@ class BimanualSim:
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warnings raised so far (name -> count), empty when there were none."""
-        return {
-            mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(self.cell.data.warning) if w.number
-        }
+        return {mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(self.cell.data.warning) if w.number}
 
 
 class BimanualEnv(gym.Env):
@@ -131,6 +127,7 @@ class BimanualEnv(gym.Env):
         cameras: Sequence[str] = C.DEFAULT_CAMERAS,
         image_size: int = C.DEFAULT_IMAGE_SIZE,
         max_steps: int = C.DEFAULT_MAX_STEPS,
+        point_cloud: bool = True,
     ) -> None:
         cameras = tuple(cameras)
         unknown = [c for c in cameras if c not in C.CAMERAS]
@@ -148,23 +145,25 @@ class BimanualEnv(gym.Env):
         self.cameras = cameras
         self.image_size = image_size
         self.max_steps = max_steps
+        self.point_cloud = point_cloud
         self.instruction = self.sim.task.instruction
         self._renderer: Renderer | None = None
         self._steps = 0
         self._seed: int | None = None
         n, h = len(cameras), image_size
         f32 = np.float32
-        self.observation_space = gym.spaces.Dict(
-            {
-                C.RGB: gym.spaces.Box(0, 255, (n, 3, h, h), np.uint8),
-                C.DEPTH: gym.spaces.Box(0.0, np.inf, (n, h, h), f32),
-                C.PCD: gym.spaces.Box(-np.inf, np.inf, (n, 3, h, h), f32),
-                C.INTRINSICS: gym.spaces.Box(-np.inf, np.inf, (n, 3, 3), f32),
-                C.EXTRINSICS: gym.spaces.Box(-np.inf, np.inf, (n, 4, 4), f32),
-                C.PROPRIO: gym.spaces.Box(-np.inf, np.inf, (2, C.KEYPOSE_DIM), f32),
-                C.STATE: gym.spaces.Box(-np.inf, np.inf, (len(self.sim.state_names),), f32),
-            }
-        )
+        spaces = {
+            C.RGB: gym.spaces.Box(0, 255, (n, 3, h, h), np.uint8),
+            C.DEPTH: gym.spaces.Box(0.0, np.inf, (n, h, h), f32),
+            C.PCD: gym.spaces.Box(-np.inf, np.inf, (n, 3, h, h), f32),
+            C.INTRINSICS: gym.spaces.Box(-np.inf, np.inf, (n, 3, 3), f32),
+            C.EXTRINSICS: gym.spaces.Box(-np.inf, np.inf, (n, 4, 4), f32),
+            C.PROPRIO: gym.spaces.Box(-np.inf, np.inf, (2, C.KEYPOSE_DIM), f32),
+            C.STATE: gym.spaces.Box(-np.inf, np.inf, (len(self.sim.state_names),), f32),
+        }
+        if not point_cloud:
+            del spaces[C.PCD]
+        self.observation_space = gym.spaces.Dict(spaces)
         low = np.tile(np.array([-2.0, -2.0, 0.0, -1, -1, -1, -1, 0.0]), (2, 1))
         high = np.tile(np.array([3.0, 2.0, 3.0, 1, 1, 1, 1, 1.0]), (2, 1))
         self.action_space = gym.spaces.Box(low, high, (2, C.KEYPOSE_DIM), np.float64)
@@ -195,9 +194,7 @@ class BimanualEnv(gym.Env):
         if self._seed is None:
             raise RuntimeError("call reset() before step()")
         if self._steps >= self.max_steps:
-            raise RuntimeError(
-                f"the episode ended after {self.max_steps} steps; call reset() to start another"
-            )
+            raise RuntimeError(f"the episode ended after {self.max_steps} steps; call reset() to start another")
         result = self.sim.executor.execute(action)
         self._steps += 1
         success = result.failure is None and bool(self.sim.task.success(self.sim.view))
@@ -241,9 +238,10 @@ class BimanualEnv(gym.Env):
                 rgb[i], depth[i] = self._renderer.render(d, cid)
                 k = self._renderer.intrinsics(cid)
                 e = camera_extrinsics(d, cid)
-                pcd[i] = depth_to_points(depth[i], k, e)
+                if self.point_cloud:
+                    pcd[i] = depth_to_points(depth[i], k, e)
                 intr[i], extr[i] = k, e
-        return {
+        obs = {
             C.RGB: rgb,
             C.DEPTH: depth,
             C.PCD: pcd,
@@ -252,6 +250,9 @@ class BimanualEnv(gym.Env):
             C.PROPRIO: self.sim.cell.proprio(self.sim.executor.gripper_open).astype(np.float32),
             C.STATE: self.sim.state(),
         }
+        if not self.point_cloud:
+            del obs[C.PCD]
+        return obs
 
 
 def make(
@@ -261,8 +262,18 @@ def make(
     cameras: Sequence[str] = C.DEFAULT_CAMERAS,
     image_size: int = C.DEFAULT_IMAGE_SIZE,
     max_steps: int = C.DEFAULT_MAX_STEPS,
+    point_cloud: bool = True,
 ) -> BimanualEnv:
-    """Build the environment of ``task`` in ``role_config`` ("base" or "reversed")."""
+    """Build the environment of ``task`` in ``role_config`` ("base" or "reversed").
+
+    ``point_cloud=False`` leaves ``pcd`` out of the observations (it follows from ``depth``,
+    ``intrinsics`` and ``extrinsics``), which saves its cost when recording datasets.
+    """
     return BimanualEnv(
-        task, role_config=role_config, cameras=cameras, image_size=image_size, max_steps=max_steps
+        task,
+        role_config=role_config,
+        cameras=cameras,
+        image_size=image_size,
+        max_steps=max_steps,
+        point_cloud=point_cloud,
     )

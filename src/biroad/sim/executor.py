@@ -66,9 +66,7 @@ def validate_action(action: np.ndarray) -> np.ndarray:
         )
     if not np.isfinite(a).all():
         bad = np.argwhere(~np.isfinite(a))[0]
-        raise ValueError(
-            f"the keypose action holds a non-finite value at [{bad[0]}, {bad[1]}]: {a[tuple(bad)]}"
-        )
+        raise ValueError(f"the keypose action holds a non-finite value at [{bad[0]}, {bad[1]}]: {a[tuple(bad)]}")
     norms = np.linalg.norm(a[:, 3:7], axis=1)
     if (norms < 1e-6).any():
         raise ValueError(f"the keypose quaternions (xyzw) must be non-zero; got norms {norms}")
@@ -216,11 +214,7 @@ class KeyposeExecutor:
             res = self.ik[arm].solve(
                 p0 + s * (p1 - p0), quat_to_mat(slerp(quat0, quat1, s)), q, max_iters=8 if k < n_way else 150
             )
-            if (
-                res.pos_error > PATH_POS_TOL
-                or res.rot_error > PATH_ROT_TOL
-                or (k == n_way and not res.converged)
-            ):
+            if res.pos_error > PATH_POS_TOL or res.rot_error > PATH_ROT_TOL or (k == n_way and not res.converged):
                 out[:] = np.nan
                 return out
             q = res.qpos

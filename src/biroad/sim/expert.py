@@ -60,9 +60,7 @@ def run_expert(
     if env is None:
         env = BimanualEnv(task, role_config=role_config, cameras=cameras, image_size=image_size)
     elif env.task_name != task or env.role_config != role_config:
-        raise ValueError(
-            f"env is {env.task_name}/{env.role_config}, asked to run the expert of {task}/{role_config}"
-        )
+        raise ValueError(f"env is {env.task_name}/{env.role_config}, asked to run the expert of {task}/{role_config}")
     try:
         obs, info = env.reset(seed=seed)
         record = bool(env.cameras)

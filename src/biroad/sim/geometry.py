@@ -51,7 +51,18 @@ def mat_to_quat(m: np.ndarray) -> np.ndarray:
         q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
     q = np.asarray(q)
     q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
+    return canonical_quat(q)
+
+
+def canonical_quat(q: np.ndarray, eps: float = 1e-4) -> np.ndarray:
+    """The sign of ``q`` (xyzw, ``(..., 4)``) with w > 0; within ``eps`` of a half turn (w = 0, where
+    rounding noise would pick the sign: a top-down gripper is one), the largest of x, y, z positive."""
+    q = np.array(q, dtype=np.float64, copy=True)
+    flat = q.reshape(-1, 4)
+    for row in flat:
+        sign = np.sign(row[3]) if abs(row[3]) > eps else np.sign(row[np.argmax(np.abs(row[:3]))])
+        row *= sign if sign != 0 else 1.0
+    return flat.reshape(q.shape)
 
 
 def rot_z(angle: float) -> np.ndarray:

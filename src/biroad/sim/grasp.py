@@ -43,9 +43,7 @@ class GraspManager:
         self.cell = cell
         self.bodies = [m.body(b).id for b in graspables]
         self.names = {m.body(b).id: b for b in graspables}
-        self.eq = {
-            (arm, m.body(b).id): m.equality(weld_name(arm, b)).id for arm in (0, 1) for b in graspables
-        }
+        self.eq = {(arm, m.body(b).id): m.equality(weld_name(arm, b)).id for arm in (0, 1) for b in graspables}
         self.geom_body = m.geom_bodyid
         self.holding: list[int | None] = [None, None]
         self.first_grasper: dict[int, int] = {}  # body -> the arm that attached it first this episode

@@ -42,9 +42,7 @@ class ArmIK:
         self.model = spec.compile()
         self.configuration = mink.Configuration(self.model)
         self._tcp = names.tcp
-        self.task = mink.FrameTask(
-            self._tcp, "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3
-        )
+        self.task = mink.FrameTask(self._tcp, "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3)
         self.posture = mink.PostureTask(self.model, cost=1e-3)
         q_home = np.zeros(self.model.nq)
         q_home[:7] = HOME_QPOS
@@ -77,9 +75,7 @@ class ArmIK:
         q = self._q.copy()
         q[:7] = np.clip(q_init, self.model.jnt_range[:7, 0], self.model.jnt_range[:7, 1])
         self.configuration.update(q)
-        target = mink.SE3.from_rotation_and_translation(
-            mink.SO3.from_matrix(np.asarray(rot)), np.asarray(pos)
-        )
+        target = mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(np.asarray(rot)), np.asarray(pos))
         self.task.set_target(target)
         iterations = 0
         while iterations < max_iters:
@@ -100,9 +96,7 @@ class ArmIK:
         pos_err, rot_err = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
         return IKResult(self.configuration.q[:7].copy(), pos_err, rot_err, iterations)
 
-    def solve_global(
-        self, pos: np.ndarray, rot: np.ndarray, q_init: np.ndarray, *, max_iters: int = 150
-    ) -> IKResult:
+    def solve_global(self, pos: np.ndarray, rot: np.ndarray, q_init: np.ndarray, *, max_iters: int = 150) -> IKResult:
         """``solve`` from ``q_init``, then, if that gets stuck, from the fixed restart postures.
 
         Returns the first converged solution (or the best failure), so the result is deterministic.

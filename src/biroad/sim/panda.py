@@ -194,9 +194,7 @@ def add_panda(
         parent = body
 
     # hand: rotated -45 degrees about the flange axis, so the fingers open along link7's diagonal
-    hand = parent.add_body(
-        name=names.hand, pos=[0, 0, FLANGE], quat=[0.9238795, 0, 0, -0.3826834], gravcomp=1.0
-    )
+    hand = parent.add_body(name=names.hand, pos=[0, 0, FLANGE], quat=[0.9238795, 0, 0, -0.3826834], gravcomp=1.0)
     hand.mass = 0.73
     hand.ipos = [0, 0, 0.03]
     hand.inertia = [0.002, 0.002, 0.001]
@@ -266,9 +264,7 @@ def add_panda(
     grip.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
 
     for i, (kp, torque) in enumerate(zip(KP, TORQUE, strict=True), start=1):
-        act = spec.add_actuator(
-            name=names.actuators[i - 1], target=names.joint(i), trntype=mujoco.mjtTrn.mjTRN_JOINT
-        )
+        act = spec.add_actuator(name=names.actuators[i - 1], target=names.joint(i), trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_position(kp=kp, kv=0.1 * kp)
         act.ctrlrange = list(JOINT_LIMITS[i - 1])
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE

@@ -113,9 +113,7 @@ class Renderer:
         c = -(far + near) / (far - near)
         d = -(2.0 * far * near) / (far - near)
         self._c, self._d = -0.5 * c - 0.5, -0.5 * d
-        self._intrinsics = {
-            i: camera_intrinsics(float(model.cam_fovy[i]), width, height) for i in range(model.ncam)
-        }
+        self._intrinsics = {i: camera_intrinsics(float(model.cam_fovy[i]), width, height) for i in range(model.ncam)}
         _LIVE.add(self)
 
     def intrinsics(self, cam_id: int) -> np.ndarray:

@@ -58,9 +58,7 @@ def build_workcell() -> mujoco.MjSpec:
     spec.visual.rgba.haze = [0.3, 0.3, 0.32, 1.0]
 
     world = spec.worldbody
-    world.add_light(
-        name="sun", pos=[0.4, 0.0, 3.0], dir=[0.0, 0.0, -1.0], diffuse=[0.5, 0.5, 0.5], castshadow=False
-    )
+    world.add_light(name="sun", pos=[0.4, 0.0, 3.0], dir=[0.0, 0.0, -1.0], diffuse=[0.5, 0.5, 0.5], castshadow=False)
     world.add_geom(
         name="floor",
         type=mujoco.mjtGeom.mjGEOM_PLANE,

@@ -1,0 +1,176 @@
+"""Training compositions over a demonstration store, as a torch ``Dataset`` of keypose rows.
+
+``KeyposeDataset(path, composition="95_5")`` takes, for every task family, the first 95 base-role and
+the first 5 role-reversed episodes of the store (commit order, i.e. seed order), so compositions are
+nested: the 5 reversed episodes of 95:5 are among the 50 of 50:50. Any ``"A_B"`` works for an
+imbalance sweep beyond the paper.
+
+Options (the data-level baselines):
+
+* ``augment="arm_swap"`` — the paper's arm-swap augmentation, applied with probability 0.5;
+* ``augment="mirror"`` — the exact mirror augmentation (``biroad.data.augment.mirror``), p = 0.5;
+* ``oversample=True`` — the paper's minority oversampling: within each task the rows of the smaller
+  configuration are repeated (in a seeded order) until both configurations are equally frequent.
+
+Augmentation randomness comes from ``(seed, epoch, index)``: the same seed and epoch give the same
+samples in any worker; call ``set_epoch`` every epoch. Samples are dicts of numpy arrays (the default
+``DataLoader`` collate turns them into tensors).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from biroad.data import augment as A
+from biroad.data.store import DemoStore, open_dataset
+
+try:
+    from torch.utils.data import Dataset
+except ImportError:  # pragma: no cover - torch is a dependency; keep biroad.data importable without it
+    Dataset = object  # type: ignore[misc,assignment]
+
+AUGMENTS = (None, "arm_swap", "mirror")
+_LOAD_KEYS = (
+    "rgb",
+    "depth",
+    "intrinsics",
+    "extrinsics",
+    "proprio",
+    "action",
+    "task_id",
+    "role_config",
+    "episode",
+    "step",
+    "seed",
+    "roles",
+)
+
+
+def parse_composition(composition: str) -> tuple[int, int]:
+    """``"95_5"`` -> ``(95, 5)`` episodes per family (base, reversed)."""
+    m = re.fullmatch(r"(\d+)_(\d+)", str(composition))
+    if not m or (int(m[1]) + int(m[2]) == 0):
+        raise ValueError(
+            f"a composition is 'A_B': A base-role and B role-reversed episodes per task family, such as "
+            f"'50_50' or '95_5'; got {composition!r}"
+        )
+    return int(m[1]), int(m[2])
+
+
+class KeyposeDataset(Dataset):
+    """Keypose rows of a composition of a store; see the module docstring."""
+
+    def __init__(
+        self,
+        path: str | Path | DemoStore,
+        *,
+        composition: str = "50_50",
+        tasks: list[str] | None = None,
+        augment: str | None = None,
+        oversample: bool = False,
+        seed: int = 0,
+        validate: bool = True,
+    ) -> None:
+        if augment not in AUGMENTS:
+            raise ValueError(f"augment must be one of {AUGMENTS}, got {augment!r}")
+        store = path if isinstance(path, DemoStore) else open_dataset(path, check_values=validate)
+        self.store = store
+        self.composition = composition
+        self.augment = augment
+        self.oversample = oversample
+        self.seed = seed
+        self.epoch = 0
+        self.cameras = store.settings.cameras
+        self.tasks = list(tasks) if tasks is not None else list(store.tasks)
+        unknown = [t for t in self.tasks if t not in store.tasks]
+        if unknown:
+            raise ValueError(f"tasks {unknown} are not in {store.path} (it holds {list(store.tasks)})")
+        n_base, n_rev = parse_composition(composition)
+
+        # select the first n episodes of each (task, configuration) pool
+        rows: list[np.ndarray] = []
+        self.counts: dict[str, dict[str, int]] = {}
+        for task in self.tasks:
+            for cfg, want in ((0, n_base), (1, n_rev)):
+                table = store.episodes(task, cfg)
+                if len(table) < want:
+                    raise ValueError(
+                        f"composition {composition} needs {want} {('base', 'reversed')[cfg]} episodes of {task}, "
+                        f"but {store.path} holds {len(table)}; collect more (biroad collect --train-episodes)"
+                    )
+                chosen = table[:want]
+                self.counts[f"{task}/{('base', 'reversed')[cfg]}"] = {
+                    "episodes": int(want),
+                    "rows": int(chosen[:, 4].sum()),
+                }
+                for _, _, _, start, n in chosen:
+                    rows.append(np.arange(start, start + n))
+        self.rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+        # one bulk read of the selected rows, kept in memory (fast random access for the DataLoader)
+        self._data = {key: store.read(key, self.rows) for key in _LOAD_KEYS}
+        self.index = self._build_index()
+
+    def _build_index(self) -> np.ndarray:
+        """Positions into the loaded rows, one per sample of an epoch."""
+        base = np.arange(len(self.rows))
+        if not self.oversample:
+            return base
+        rng = np.random.default_rng([self.seed, 7])
+        out = []
+        task_ids = self._data["task_id"]
+        cfgs = self._data["role_config"]
+        for task in self.tasks:
+            t = self.store.tasks.index(task)
+            groups = [base[(task_ids == t) & (cfgs == c)] for c in (0, 1)]
+            target = max(len(g) for g in groups)
+            for g in groups:
+                if len(g) == 0:
+                    continue
+                reps = int(np.ceil(target / len(g)))
+                tiled = np.concatenate([rng.permutation(g) for _ in range(reps)])[:target]
+                out.append(np.sort(tiled) if len(g) == target else tiled)
+        return np.concatenate(out)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Make the augmentation draws of this epoch (call before each epoch)."""
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        j = int(self.index[i])
+        sample = {key: value[j] for key, value in self._data.items()}
+        sample["depth"] = sample["depth"].astype(np.float32)
+        if self.augment is not None:
+            coin = np.random.default_rng([self.seed, self.epoch, i]).random() < 0.5
+            if coin:
+                fn = A.swap_arms if self.augment == "arm_swap" else A.mirror
+                sample = fn(sample, self.cameras)
+        return sample
+
+    def summary(self) -> dict[str, Any]:
+        """Episodes and rows selected per task and configuration, and the epoch length."""
+        return {
+            "composition": self.composition,
+            "per_task": self.counts,
+            "episodes": sum(v["episodes"] for v in self.counts.values()),
+            "rows": len(self.rows),
+            "samples_per_epoch": len(self),
+            "augment": self.augment,
+            "oversample": self.oversample,
+        }
+
+    def __repr__(self) -> str:
+        s = self.summary()
+        return (
+            f"KeyposeDataset({self.store.path}, composition={self.composition!r}: {s['episodes']} episodes, "
+            f"{s['rows']} rows, {s['samples_per_epoch']} samples per epoch)"
+        )
+
+    def instructions(self) -> dict[str, str]:
+        return dict(self.store.attrs.get("instructions", {}))

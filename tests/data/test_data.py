@@ -1,0 +1,412 @@
+"""Collection, the store, compositions, seeds and the data-level baselines."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from biroad import sim
+from biroad.data import (
+    CollectConfig,
+    KeyposeDataset,
+    StoreError,
+    collect,
+    eval_episodes,
+    mirror,
+    open_dataset,
+    parse_composition,
+    seed_range,
+    store_path,
+    swap_arms,
+)
+from biroad.data.seeds import SEED_RANGES, split_of_seed
+from biroad.data.store import row_arrays
+from biroad.sim import constants as C
+from biroad.sim.env import episode_rng
+
+TASKS = ("handover", "pick_up_plate")
+SIZE = 32
+ARRAYS = (
+    "rgb",
+    "depth",
+    "intrinsics",
+    "extrinsics",
+    "proprio",
+    "action",
+    "task_id",
+    "role_config",
+    "episode",
+    "step",
+    "seed",
+    "roles",
+)
+
+
+def tiny_config(out: Path, **kw) -> CollectConfig:
+    base = {"tasks": TASKS, "out": out, "train_episodes": 3, "val_episodes": 1, "image_size": SIZE}
+    base.update(kw)
+    return CollectConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def pool(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("pool")
+    collect(tiny_config(out), progress=False)
+    return out
+
+
+def assert_same_store(a: Path, b: Path) -> None:
+    sa, sb = open_dataset(a), open_dataset(b)
+    assert sa.manifest.episodes == sb.manifest.episodes
+    assert sa.manifest.failures == sb.manifest.failures
+    for name in ARRAYS:
+        np.testing.assert_array_equal(sa.read(name), sb.read(name), err_msg=name)
+
+
+# -- seeds --------------------------------------------------------------------------------------
+
+
+def test_seed_ranges_are_disjoint():
+    ranges = [r for by_cfg in SEED_RANGES.values() for r in by_cfg.values()]
+    for i, a in enumerate(ranges):
+        for b in ranges[i + 1 :]:
+            assert a.stop <= b.start or b.stop <= a.start
+    assert split_of_seed(seed_range("val", "reversed").start) == ("val", "reversed")
+
+
+def test_eval_episodes_are_fixed_and_held_out():
+    seeds = eval_episodes("handover", "base")
+    assert len(seeds) == 50 and seeds == eval_episodes("handover", "base")
+    assert all(split_of_seed(s) == ("eval", "base") for s in seeds)
+    assert set(seeds).isdisjoint(eval_episodes("handover", "reversed"))
+    with pytest.raises(KeyError, match="unknown task"):
+        eval_episodes("handoff", "base")
+    with pytest.raises(ValueError):
+        eval_episodes("handover", "base", n=0)
+
+
+# -- collection ---------------------------------------------------------------------------------
+
+
+def test_tiny_collection_round_trips(pool):
+    train = open_dataset(store_path(pool, "train"))
+    val = open_dataset(store_path(pool, "val"))
+    assert train.num_episodes == 3 * 2 * len(TASKS) and val.num_episodes == 1 * 2 * len(TASKS)
+    assert train.attrs["schema_version"] == 1 and train.attrs["biroad_version"]
+    assert train.attrs["instructions"]["handover"] == sim.get_task("handover").instruction
+    # round-robin order, seeds from the split's ranges
+    table = train.episodes()
+    assert [tuple(r[:2]) for r in table[:4]] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    assert table[0, 2] == seed_range("train", "base").start and table[1, 2] == seed_range("train", "reversed").start
+    assert all(split_of_seed(int(s))[0] == "val" for s in val.episodes()[:, 2])
+    # the rows of an episode are exactly the expert's run of that seed
+    t, c, seed, start, n = table[3]
+    res = sim.run_expert(
+        TASKS[t], role_config=C.ROLE_CONFIGS[c], seed=int(seed), cameras=C.DEFAULT_CAMERAS, image_size=SIZE
+    )
+    assert res.steps == n
+    rows = slice(int(start), int(start + n))
+    np.testing.assert_allclose(train.read("action", rows)[:, 0], res.keyposes, atol=1e-6)
+    np.testing.assert_array_equal(train.read("rgb", rows), np.stack([o[C.RGB] for o in res.observations[:n]]))
+    depth = np.stack([o[C.DEPTH] for o in res.observations[:n]])
+    np.testing.assert_allclose(train.read("depth", rows).astype(np.float32), depth, rtol=2e-3)
+    proprio = train.read("proprio", rows)
+    np.testing.assert_allclose(proprio[:, -1], np.stack([o[C.PROPRIO] for o in res.observations[:n]]))
+    np.testing.assert_array_equal(proprio[0, 0], proprio[0, -1])  # history padded with the first
+    np.testing.assert_array_equal(proprio[2, 0], proprio[0, -1])
+    assert (train.read("roles", rows) == [1, 0]).all()  # reversed: the left arm has role 1
+    assert (train.read("step", rows) == np.arange(n)).all()
+
+
+@pytest.mark.slow
+def test_same_arrays_whatever_the_worker_count(pool, tmp_path):
+    collect(tiny_config(tmp_path / "w2", workers=2), progress=False)
+    for split in ("train", "val"):
+        assert_same_store(store_path(pool, split), store_path(tmp_path / "w2", split))
+
+
+def test_growing_a_collection_equals_collecting_at_once(pool, tmp_path):
+    out = tmp_path / "grow"
+    collect(tiny_config(out, train_episodes=1, val_episodes=0, splits=("train",)), progress=False)
+    report = collect(tiny_config(out, splits=("train",)), progress=False)
+    assert report.new["train"] == 2 * 2 * len(TASKS)
+    assert_same_store(store_path(pool, "train"), store_path(out, "train"))
+    again = collect(tiny_config(out, splits=("train",)), progress=False)
+    assert again.new["train"] == 0  # finished episodes are never redone
+
+
+def test_kill_and_resume_loses_and_duplicates_nothing(pool, tmp_path):
+    out = tmp_path / "killed"
+    code = (
+        "import sys; from pathlib import Path; from biroad.data import CollectConfig, collect;"
+        f"collect(CollectConfig(tasks={TASKS!r}, out=Path({str(out)!r}), train_episodes=3, val_episodes=1,"
+        f" image_size={SIZE}), progress=False)"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, "OMP_NUM_THREADS": "1"})
+    manifest = store_path(out, "train") / "manifest" / "zarr.json"
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline:  # kill it in the middle of the training split
+            if manifest.exists():
+                try:
+                    if len(json.loads(manifest.read_text())["attributes"]["episodes"]) >= 5:
+                        break
+                except (json.JSONDecodeError, KeyError):
+                    pass
+            time.sleep(0.02)
+        else:
+            pytest.fail("the collection did not get going")
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    interrupted = open_dataset(store_path(out, "train"))
+    assert 5 <= interrupted.num_episodes < 12
+    report = collect(tiny_config(out), progress=False)
+    assert report.new["train"] == 12 - interrupted.num_episodes
+    for split in ("train", "val"):
+        assert_same_store(store_path(pool, split), store_path(out, split))
+
+
+def test_expert_failures_are_skipped_counted_and_recorded(tmp_path, monkeypatch):
+    import biroad.data.collection as col
+
+    real = col.run_episode_job
+    fail_seed = seed_range("train", "base").start + 1
+
+    def flaky(task, cfg, seed, *rest):
+        if seed == fail_seed:
+            return False, "timeout: scripted failure for the test"
+        return real(task, cfg, seed, *rest)
+
+    monkeypatch.setattr(col, "run_episode_job", flaky)
+    cfg = tiny_config(tmp_path, tasks=("handover",), train_episodes=2, splits=("train",))
+    report = collect(cfg, progress=False)
+    store = open_dataset(store_path(tmp_path, "train"))
+    assert report.failures["train"] == 1 and store.manifest.failures == [
+        (0, 0, fail_seed, "timeout: scripted failure for the test")
+    ]
+    base_seeds = store.episodes("handover", 0)[:, 2].tolist()
+    assert base_seeds == [fail_seed - 1, fail_seed + 1]  # the next seed of the range replaces it
+
+
+def test_collect_refuses_other_settings_and_bad_arguments(pool, tmp_path):
+    with pytest.raises(StoreError, match="image_size: store has 32, asked for 48"):
+        collect(tiny_config(pool, image_size=48), progress=False)
+    with pytest.raises(ValueError, match="eval"):
+        collect(tiny_config(tmp_path, splits=("eval",)), progress=False)
+    (tmp_path / "other" / "train.zarr").mkdir(parents=True)
+    (tmp_path / "other" / "train.zarr" / "notes.txt").write_text("mine")
+    with pytest.raises(StoreError, match="not a biroad store"):
+        collect(tiny_config(tmp_path / "other", splits=("train",)), progress=False)
+    assert (tmp_path / "other" / "train.zarr" / "notes.txt").read_text() == "mine"  # untouched
+
+
+# -- validation ---------------------------------------------------------------------------------
+
+
+def _copy(pool: Path, tmp: Path) -> Path:
+    import shutil
+
+    dst = tmp / "copy.zarr"
+    shutil.copytree(store_path(pool, "train"), dst)
+    return dst
+
+
+def test_open_dataset_reports_damage_precisely(pool, tmp_path):
+    import zarr
+
+    path = _copy(pool, tmp_path)
+    store = open_dataset(path)
+    _, _, seed, start, _ = store.episodes()[4]
+    arr = zarr.open_array(str(path / "proprio"), mode="r+")
+    arr[start + 2, 0, 1, 3] = np.nan
+    with pytest.raises(
+        StoreError,
+        match=rf"'proprio' holds a non-finite value at row {start + 2} \(episode 4, seed {seed}, step 2\)",
+    ):
+        open_dataset(path)
+    open_dataset(path, check_values=False)  # the structure is still fine
+
+
+def test_truncated_and_missing_pieces_are_reported(pool, tmp_path):
+    import shutil
+
+    import zarr
+
+    path = _copy(pool, tmp_path)
+    rows = open_dataset(path).num_rows
+    zarr.open_array(str(path / "depth"), mode="r+").resize((rows - 3, 3, SIZE, SIZE))
+    with pytest.raises(StoreError, match="'depth' holds .* rows but .* are committed"):
+        open_dataset(path)
+    path2 = tmp_path / "b"
+    shutil.copytree(store_path(pool, "train"), path2)
+    shutil.rmtree(path2 / "roles")
+    with pytest.raises(StoreError, match="'roles' is missing"):
+        open_dataset(path2)
+    path3 = tmp_path / "c"
+    shutil.copytree(store_path(pool, "train"), path3)
+    chunks = sorted((path3 / "rgb").rglob("c/*/0/0/0/0"))
+    chunks[1].unlink()
+    with pytest.raises(StoreError, match="'rgb' lacks .* chunk"):
+        open_dataset(path3)
+    path4 = tmp_path / "d"
+    shutil.copytree(store_path(pool, "train"), path4)
+    sorted((path4 / "rgb").rglob("c/*/0/0/0/0"))[0].write_bytes(b"not a chunk")
+    with pytest.raises(StoreError, match="'rgb' cannot be read near row 0 .*episode 0"):
+        open_dataset(path4)
+
+
+def test_other_schema_versions_and_damaged_manifests_are_refused(pool, tmp_path):
+    import shutil
+
+    path = _copy(pool, tmp_path)
+    meta = json.loads((path / "zarr.json").read_text())
+    meta["attributes"]["schema_version"] = 7
+    (path / "zarr.json").write_text(json.dumps(meta))
+    with pytest.raises(StoreError, match="schema version 7"):
+        open_dataset(path)
+    path2 = tmp_path / "m"
+    shutil.copytree(store_path(pool, "train"), path2)
+    (path2 / "manifest" / "zarr.json").write_text('{"attributes": {"rows": 3')
+    with pytest.raises(StoreError, match="manifest .* damaged"):
+        open_dataset(path2)
+    with pytest.raises(StoreError, match="no biroad store"):
+        open_dataset(tmp_path / "nowhere")
+
+
+# -- compositions -------------------------------------------------------------------------------
+
+
+def test_composition_counts_are_exact_and_nested(pool):
+    path = store_path(pool, "train")
+    store = open_dataset(path)
+    for comp in ("3_3", "2_1", "3_0", "1_3"):
+        b, r = parse_composition(comp)
+        ds = KeyposeDataset(store, composition=comp)
+        s = ds.summary()
+        for task in TASKS:
+            assert s["per_task"][f"{task}/base"]["episodes"] == b
+            assert s["per_task"][f"{task}/reversed"]["episodes"] == r
+            want = store.episodes(task, 0)[:b, 4].sum() + store.episodes(task, 1)[:r, 4].sum()
+            got = sum(s["per_task"][f"{task}/{c}"]["rows"] for c in ("base", "reversed"))
+            assert got == want
+        assert len(ds) == s["rows"] == len(ds.rows)
+    small = set(KeyposeDataset(store, composition="1_1").rows)
+    assert (
+        small
+        <= set(KeyposeDataset(store, composition="2_1").rows)
+        <= set(KeyposeDataset(store, composition="3_3").rows)
+    )
+    with pytest.raises(ValueError, match="needs 4 base episodes of handover"):
+        KeyposeDataset(store, composition="4_1")
+    for bad in ("95:5", "fifty", "0_0"):
+        with pytest.raises(ValueError, match="A_B"):
+            parse_composition(bad)
+
+
+def test_samples_and_dataloader(pool):
+    import torch
+
+    ds = KeyposeDataset(store_path(pool, "train"), composition="3_1")
+    sample = ds[0]
+    shapes = {k: v for k, (v, _) in row_arrays(ds.store.settings).items()}
+    for k, shape in shapes.items():
+        assert np.shape(sample[k]) == shape, k
+    assert sample["depth"].dtype == np.float32
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=True)))
+    assert batch["rgb"].shape == (4, 3, 3, SIZE, SIZE) and batch["rgb"].dtype == torch.uint8
+    assert batch["action"].shape == (4, 1, 2, 8)
+
+
+def test_oversampling_balances_configurations(pool):
+    ds = KeyposeDataset(store_path(pool, "train"), composition="3_1", oversample=True)
+    cfg = ds._data["role_config"][ds.index]
+    task = ds._data["task_id"][ds.index]
+    for t in range(len(TASKS)):
+        assert (cfg[task == t] == 0).sum() == (cfg[task == t] == 1).sum()
+    again = KeyposeDataset(store_path(pool, "train"), composition="3_1", oversample=True)
+    np.testing.assert_array_equal(ds.index, again.index)  # seeded
+    assert len(ds) > len(KeyposeDataset(store_path(pool, "train"), composition="3_1"))
+
+
+# -- augmentations ------------------------------------------------------------------------------
+
+
+def test_augmentations_are_involutions_and_change_the_sample(pool):
+    ds = KeyposeDataset(store_path(pool, "train"), composition="3_3")
+    for i in (0, 9, 20):
+        s = ds[i]
+        for fn in (swap_arms, mirror):
+            once = fn(s, ds.cameras)
+            twice = fn(once, ds.cameras)
+            for k in s:
+                np.testing.assert_allclose(
+                    np.asarray(twice[k], dtype=np.float64),
+                    np.asarray(s[k], dtype=np.float64),
+                    atol=1e-6,
+                    err_msg=f"{fn.__name__} {k}",
+                )
+            assert not np.array_equal(once["action"], s["action"])
+        swapped = swap_arms(s, ds.cameras)
+        np.testing.assert_array_equal(swapped["rgb"][0], s["rgb"][0])  # the front camera is untouched
+        np.testing.assert_array_equal(swapped["rgb"][1], s["rgb"][2])  # the wrist cameras swap
+        np.testing.assert_array_equal(swapped["action"][0, 0], s["action"][0, 1])
+
+
+def test_dataset_augmentation_is_seeded_per_epoch(pool):
+    ds = KeyposeDataset(store_path(pool, "train"), composition="3_3", augment="mirror", seed=1)
+    plain = KeyposeDataset(store_path(pool, "train"), composition="3_3")
+    flipped = [not np.array_equal(ds[i]["action"], plain[i]["action"]) for i in range(len(ds))]
+    assert 0.3 < np.mean(flipped) < 0.7  # about half, with p = 0.5
+    first = [ds[i]["action"] for i in range(10)]
+    ds.set_epoch(1)
+    assert any(not np.array_equal(a, ds[i]["action"]) for i, a in enumerate(first))
+    ds.set_epoch(0)
+    assert all(np.array_equal(a, ds[i]["action"]) for i, a in enumerate(first))
+
+
+@pytest.mark.parametrize("task", sim.list_tasks())
+def test_mirrored_base_observation_is_the_reversed_observation(task):
+    """The exact mirror augmentation: a mirrored base sample is what the simulator shows in the
+    reversed configuration for the mirrored scene (all six cameras, poses, proprio)."""
+    cams = C.CAMERAS
+    obs = {}
+    for cfg in C.ROLE_CONFIGS:
+        env = sim.make(task, role_config=cfg, cameras=cams, image_size=64, point_cloud=False)
+        env.reset(seed=0)
+        s = env.sim
+        s.scene = s.task.sample(episode_rng(task, C.BASE, 3))
+        s.task.place(s.view, s.scene)
+        mujoco.mj_forward(s.model, s.cell.data)
+        obs[cfg] = env._observe()
+        env.close()
+    base = {k: obs[C.BASE][k] for k in (C.RGB, C.DEPTH, C.INTRINSICS, C.EXTRINSICS)}
+    base["proprio"] = obs[C.BASE][C.PROPRIO][None]
+    m, rev = mirror(base, cams), obs[C.REVERSED]
+    diff = np.abs(m[C.RGB].astype(int) - rev[C.RGB].astype(int)).max(axis=1)
+    assert diff.mean() < 2.0 and (diff > 40).mean() < 0.002  # only tessellation seams differ
+    close = np.abs(m[C.DEPTH] - rev[C.DEPTH]) < 5e-3
+    assert close.mean() > 0.999  # a few silhouette pixels rasterise differently
+    np.testing.assert_allclose(m[C.INTRINSICS], rev[C.INTRINSICS], atol=1e-6)
+    np.testing.assert_allclose(m[C.EXTRINSICS], rev[C.EXTRINSICS], atol=1e-5)
+    np.testing.assert_allclose(m["proprio"][0], rev[C.PROPRIO], atol=1e-5)
+
+
+def test_mirrored_base_episodes_match_the_reversed_distribution(pool):
+    ds = KeyposeDataset(store_path(pool, "train"), composition="3_3")
+    a, cfg = ds._data["action"][:, 0], ds._data["role_config"]
+    mirrored = np.stack([mirror({"action": x[None]}, ds.cameras)["action"][0] for x in a[cfg == 0]])
+    reversed_ = a[cfg == 1]
+    # per arm, the mean position of mirrored base keyposes is that of reversed keyposes
+    np.testing.assert_allclose(mirrored[..., :3].mean(axis=0), reversed_[..., :3].mean(axis=0), atol=0.05)
