@@ -15,3 +15,15 @@ def _seed_everything():
     np.random.seed(0)
     torch.manual_seed(0)
     yield
+
+
+@pytest.fixture(scope="session")
+def tiny_store(tmp_path_factory):
+    """A small demonstration store (handover, 3 + 3 training and 1 + 1 validation episodes, 32 x 32)."""
+    from biroad.data import CollectConfig, collect
+
+    out = tmp_path_factory.mktemp("tiny_store")
+    collect(
+        CollectConfig(tasks=("handover",), out=out, train_episodes=3, val_episodes=1, image_size=32), progress=False
+    )
+    return out

@@ -7,10 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from biroad import __version__
-from biroad.cli.main import PLANNED, main
+from biroad.cli.main import main
 from tests.eval.test_report import paper_results
 
 
@@ -25,15 +23,6 @@ def test_console_script_is_installed():
 def test_python_dash_m():
     out = subprocess.run([sys.executable, "-m", "biroad", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "report" in out.stdout
-
-
-@pytest.mark.parametrize("name", sorted(PLANNED))
-def test_planned_commands_say_so_and_fail(name, capsys):
-    code = main([name, "--tasks", "all", "--out", "x"])
-    captured = capsys.readouterr()
-    assert code != 0
-    assert "not available" in captured.err and "Nothing was run" in captured.err
-    assert captured.out == ""  # never made-up output
 
 
 def test_report_prints_and_writes(tmp_path, capsys):

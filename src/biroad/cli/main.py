@@ -4,29 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 from biroad import __version__
-
-# Subcommands whose work is planned but not in this release: each says where it comes from and exits
-# non-zero instead of pretending to do something.
-PLANNED: dict[str, str] = {
-    "train": "the 3D flow-matching actor and the trainer",
-    "eval": "the 3D flow-matching actor and the evaluator",
-    "bench": "the 3D flow-matching actor and the first end-to-end benchmark",
-}
-
-
-def _planned(name: str) -> Callable[[argparse.Namespace], int]:
-    def run(args: argparse.Namespace) -> int:
-        print(
-            f"biroad {name}: not available in biroad {__version__} yet; it arrives with "
-            f"{PLANNED[name]}. Nothing was run.",
-            file=sys.stderr,
-        )
-        return 3
-
-    return run
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -91,6 +71,98 @@ def _collect(args: argparse.Namespace) -> int:
             f"{len(store.manifest.failures)} recorded in all)"
         )
     print(f"done in {report.seconds:.0f} s with {cfg.workers} worker(s)")
+    return 0
+
+
+def _parse_value(text: str):
+    import json
+
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _train(args: argparse.Namespace) -> int:
+    from biroad.train import TrainConfig, train
+
+    overrides = {}
+    if args.biroad != "none":
+        overrides.update(
+            biroad=args.biroad, biroad_placement=args.placement, biroad_mode=args.mode, biroad_shared=not args.per_stage
+        )
+    for item in args.set or []:
+        if "=" not in item:
+            raise ValueError(f"--set takes FIELD=VALUE (a policy config field), got {item!r}")
+        key, value = item.split("=", 1)
+        overrides[key] = _parse_value(value)
+    cfg = TrainConfig(
+        data=args.data,
+        val=args.val,
+        out=args.out,
+        policy=args.policy,
+        preset=args.preset,
+        policy_overrides=overrides,
+        composition=args.composition,
+        tasks=tuple(args.tasks) if args.tasks else None,
+        augment=None if args.augment == "none" else args.augment,
+        oversample=args.oversample,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        ema_decay=args.ema,
+        val_every=args.val_every,
+        ckpt_every=args.ckpt_every,
+        seed=args.seed,
+        num_workers=args.workers,
+        device=args.device,
+        method=args.method,
+        progress=not args.no_progress,
+    )
+    import os
+
+    run = train(cfg, resume=args.resume)
+    if int(os.environ.get("RANK", 0)) == 0:
+        print(f"run folder: {run} (best checkpoint: {run / 'best.json'})")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from biroad.eval.report import per_task_table, summary_table
+    from biroad.eval.rollout import EvalConfig, evaluate
+
+    cfg = EvalConfig(
+        checkpoint=args.checkpoint,
+        out=args.out,
+        tasks=tuple(args.tasks) if args.tasks else None,
+        episodes=args.episodes,
+        workers=args.workers,
+        max_steps=args.max_steps,
+        method=args.method,
+        videos=args.videos,
+        progress=not args.no_progress,
+    )
+    results = evaluate(cfg)
+    print(summary_table(results))
+    print(per_task_table(results))
+    print(f"records: {args.out}/episodes.jsonl; results: {args.out}/results.json (render with 'biroad report')")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from biroad.bench import EXPERIMENTS, run_experiment
+
+    if args.name not in EXPERIMENTS:
+        raise KeyError(f"unknown experiment {args.name!r}; known: {', '.join(EXPERIMENTS)}")
+    run_experiment(
+        EXPERIMENTS[args.name],
+        args.root,
+        workers=args.workers,
+        progress=not args.no_progress,
+        steps=args.steps,
+        eval_episodes=args.episodes,
+        tasks=tuple(args.tasks) if args.tasks else None,
+    )
     return 0
 
 
@@ -161,20 +233,80 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--no-progress", action="store_true", help="no progress bar")
     col.set_defaults(func=_collect)
 
+    tr = sub.add_parser(
+        "train",
+        help="train a policy on a composition of a demonstration store",
+        description="Train a policy; --resume continues a run exactly.",
+    )
+    tr.add_argument("--data", required=True, help="training store (DIR/train.zarr)")
+    tr.add_argument("--val", default=None, help="validation store (DIR/val.zarr): picks the best checkpoint")
+    tr.add_argument("--out", required=True, help="run folder")
+    tr.add_argument("--policy", default="flow_actor", help="registered policy (default flow_actor)")
+    tr.add_argument("--preset", default="cpu", help="debug | cpu | paper")
+    tr.add_argument("--composition", default="50_50", help="A_B: A base, B reversed episodes per family")
+    tr.add_argument("--tasks", nargs="+", default=None, help="tasks (default: all in the store)")
+    tr.add_argument("--biroad", choices=("none", "biroad", "paired_mlp"), default="none")
+    tr.add_argument("--placement", default="full", help="early | middle | late | middle_late | full")
+    tr.add_argument("--mode", default="residual", choices=("residual", "direct"))
+    tr.add_argument("--per-stage", action="store_true", help="one BiRoAD module per stage (default: shared)")
+    tr.add_argument("--augment", choices=("none", "arm_swap", "mirror"), default="none")
+    tr.add_argument("--oversample", action="store_true", help="minority oversampling")
+    tr.add_argument("--set", nargs="*", help="policy config overrides FIELD=VALUE")
+    tr.add_argument("--steps", type=int, default=None)
+    tr.add_argument("--batch-size", type=int, default=None)
+    tr.add_argument("--lr", type=float, default=None)
+    tr.add_argument("--ema", type=float, default=None, help="EMA decay, e.g. 0.999")
+    tr.add_argument("--val-every", type=int, default=500)
+    tr.add_argument("--ckpt-every", type=int, default=1000)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--workers", type=int, default=0, help="DataLoader workers")
+    tr.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    tr.add_argument("--method", default=None, help="name in results (default derived, e.g. '3DFA + BiRoAD')")
+    tr.add_argument("--resume", action="store_true")
+    tr.add_argument("--no-progress", action="store_true")
+    tr.set_defaults(func=_train)
+
+    ev = sub.add_parser(
+        "eval",
+        help="roll a checkpoint out on the held-out evaluation episodes",
+        description="Evaluate a checkpoint; resumable (finished episodes are kept).",
+    )
+    ev.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
+    ev.add_argument("--out", required=True, help="folder for episodes.jsonl and results.json")
+    ev.add_argument("--tasks", nargs="+", default=None, help="default: the tasks the policy was trained on")
+    ev.add_argument("--episodes", type=int, default=50, help="per task and configuration (default 50)")
+    ev.add_argument("--workers", type=int, default=1)
+    ev.add_argument("--max-steps", type=int, default=25)
+    ev.add_argument("--method", default=None)
+    ev.add_argument("--videos", type=int, default=0, help="film the first N episodes per task and configuration")
+    ev.add_argument("--no-progress", action="store_true")
+    ev.set_defaults(func=_eval)
+
+    from biroad.bench import EXPERIMENTS
+
+    be = sub.add_parser(
+        "bench",
+        help="run a named, resumable experiment and print the paper's tables",
+        description="Experiments: " + "; ".join(f"{k}: {v.description}" for k, v in EXPERIMENTS.items()),
+    )
+    be.add_argument("name", choices=sorted(EXPERIMENTS), help="experiment")
+    be.add_argument("--root", default="bench", help="results folder (default ./bench)")
+    be.add_argument("--workers", type=int, default=2, help="simulator processes (default 2)")
+    be.add_argument("--steps", type=int, default=None, help="training steps (default: the experiment's)")
+    be.add_argument("--episodes", type=int, default=None, help="evaluation episodes per task and configuration")
+    be.add_argument("--tasks", nargs="+", default=None, help="restrict to these tasks")
+    be.add_argument("--no-progress", action="store_true")
+    be.set_defaults(func=_bench)
+
     tasks = sub.add_parser("tasks", help="list the registered task families")
     tasks.set_defaults(func=_tasks)
 
-    for name, what in PLANNED.items():
-        p = sub.add_parser(name, help=f"(not yet available: {what})", add_help=False)
-        p.set_defaults(func=_planned(name), accepts_any=True)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args, extra = parser.parse_known_args(argv)
-    if extra and not getattr(args, "accepts_any", False):
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    args = parser.parse_args(argv)
     try:
         return int(args.func(args))
     except (ValueError, KeyError, FileNotFoundError, FileExistsError, RuntimeError) as e:

@@ -1,0 +1,165 @@
+"""What BiRoAD costs inside the flow actor: base vs + BiRoAD, measured in one run.
+
+Prints, for the ``cpu`` and ``paper`` presets (synthetic batches of the real shapes, 3 cameras at
+128 x 128):
+  * training steps per second (forward, backward, AdamW step; interleaved rounds, medians) and the
+    ratio + BiRoAD / base;
+  * peak memory of a training step (each variant in its own subprocess: peak RSS minus the RSS before
+    the first step);
+  * inference milliseconds per keypose (batch 1, the preset's flow steps);
+  * BiRoAD's share of the parameters;
+and, with ``--episodes``, evaluation episodes per minute in the simulator (one worker, cpu preset).
+
+Usage: ``python benchmarks/policy_cost.py [--threads 2] [--batch 16] [--episodes 0]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import torch
+
+from biroad.policies import make_policy
+
+INSTRUCTIONS = ("hand the item over to the other arm", "pick up the plate", "open the drawer and put the item inside")
+
+
+def batch_for(policy, b: int) -> dict:
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+    from policies.test_flow_actor import synthetic_batch
+
+    out = synthetic_batch(policy, b)
+    out["instruction"] = [INSTRUCTIONS[i % 3] for i in range(b)]
+    return out
+
+
+def build(preset: str, biroad: bool):
+    p = make_policy("flow_actor", preset, instructions=INSTRUCTIONS, biroad="biroad" if biroad else None)
+    p.fit_normalizer({"pos_min": torch.tensor([0.2, -0.5, 0.75]), "pos_max": torch.tensor([0.8, 0.5, 1.3])})
+    return p
+
+
+def step_fn(policy, batch):
+    opt = torch.optim.AdamW(policy.parameters(), lr=1e-4)
+
+    def step() -> None:
+        loss, _ = policy.compute_loss(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return step
+
+
+def memory_child(preset: str, biroad: bool, b: int, threads: int) -> None:
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    policy = build(preset, biroad)
+    batch = batch_for(policy, b)
+    step = step_fn(policy, batch)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for _ in range(3):
+        step()
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(json.dumps({"peak_kb": after - before}))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--batch", type=int, default=16, help="training batch (the paper's global batch is 256)")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--episodes", type=int, default=0, help="also time this many simulator episodes")
+    parser.add_argument("--memory-child", nargs=2, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.memory_child:
+        memory_child(args.memory_child[0], args.memory_child[1] == "1", args.batch, args.threads)
+        return
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} thread(s), batch {args.batch}, 3 cameras at 128x128")
+    print(
+        "| preset | params base | BiRoAD share | train it/s base | + BiRoAD | time ratio | peak MB base | + BiRoAD "
+        "| memory ratio | infer ms/keypose base | + BiRoAD |"
+    )
+    print("|" + "---|" * 11)
+    for preset in ("cpu", "paper"):
+        torch.manual_seed(0)
+        pols = {v: build(preset, v).train() for v in (False, True)}
+        batch = batch_for(pols[False], args.batch)
+        steps = {v: step_fn(p, batch) for v, p in pols.items()}
+        for s in steps.values():  # warm-up
+            s()
+        times: dict[bool, list[float]] = {False: [], True: []}
+        for _ in range(args.rounds):
+            for v, s in steps.items():
+                t0 = time.perf_counter()
+                s()
+                times[v].append(time.perf_counter() - t0)
+        t = {v: statistics.median(x) for v, x in times.items()}
+        mem = {}
+        for v in (False, True):
+            out = subprocess.run(
+                [
+                    sys.executable,
+                    __file__,
+                    "--batch",
+                    str(args.batch),
+                    "--threads",
+                    str(args.threads),
+                    "--memory-child",
+                    preset,
+                    "1" if v else "0",
+                ],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            mem[v] = json.loads(out.stdout.strip().splitlines()[-1])["peak_kb"] / 1024
+        infer = {}
+        one = {k: v[:1] for k, v in batch.items()}
+        for v, p in pols.items():
+            p.eval()
+            p.predict(one)
+            t0 = time.perf_counter()
+            for _ in range(5):
+                p.predict(one)
+            infer[v] = (time.perf_counter() - t0) / 5 * 1e3
+        n = {v: sum(x.numel() for x in p.parameters()) for v, p in pols.items()}
+        share = (n[True] - n[False]) / n[True]
+        mem_ratio = mem[True] / max(mem[False], 1e-9)
+        print(
+            f"| {preset} | {n[False]:,} | {100 * share:.2f}% | {1 / t[False]:.2f} | {1 / t[True]:.2f} | "
+            f"{t[True] / t[False]:.3f} | {mem[False]:.0f} | {mem[True]:.0f} | {mem_ratio:.3f} | "
+            f"{infer[False]:.1f} | {infer[True]:.1f} |"
+        )
+    if args.episodes:
+        import tempfile
+
+        from biroad.eval import rollout as ro
+        from biroad.train.checkpoint import save_checkpoint, set_pointer
+
+        with tempfile.TemporaryDirectory() as tmp:
+            p = build("cpu", True)
+            set_pointer(tmp, "last", save_checkpoint(tmp, 0, p))
+            ro._init_worker(tmp)
+            t0 = time.perf_counter()
+            steps = 0
+            for i in range(args.episodes):
+                rec = ro.run_episode("handover", "base", 900_000 + i, 25, None, "front")
+                steps += rec["steps"]
+            dt = time.perf_counter() - t0
+            print(
+                f"evaluation (one worker, untrained cpu-preset policy, handover): {60 * args.episodes / dt:.1f} "
+                f"episodes/min, {1e3 * dt / steps:.0f} ms per keypose step (policy + simulator)"
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,309 @@
+"""Rolling a trained policy out on the held-out evaluation episodes.
+
+``evaluate(EvalConfig(checkpoint=..., out=...))`` runs every (task, configuration, seed) of the fixed
+evaluation seeds (``biroad.data.eval_episodes``; 50 + 50 per family by default), one simulator per
+worker process, at most 25 keyposes per episode. Each finished episode is appended at once to
+``<out>/episodes.jsonl`` (task, configuration, seed, success, steps, failure reason, seconds), so an
+interrupted evaluation resumes without redoing finished episodes. ``<out>/results.json`` (the schema
+of ``biroad.eval.results``) is rebuilt from those records after every run; ``biroad report`` renders it.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from biroad.eval.results import Results
+from biroad.roles import ROLE_CONFIGS
+
+EPISODES_FILE = "episodes.jsonl"
+RESULTS_FILE = "results.json"
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    checkpoint: str  # a checkpoint folder, a run folder (its best checkpoint) or best.json / last.json
+    out: str  # folder for episodes.jsonl, results.json and videos/
+    tasks: tuple[str, ...] | None = None  # default: the tasks the policy was trained on
+    episodes: int = 50  # per task and configuration
+    workers: int = 1
+    max_steps: int = 25
+    method: str | None = None  # the name in results (default: the training run's)
+    composition: str | None = None  # default: the training run's
+    train_seed: int | None = None  # default: the training run's seed
+    videos: int = 0  # film the first N episodes of every task and configuration (front camera)
+    video_camera: str = "front"
+    progress: bool = True
+    extra: dict[str, Any] = field(default_factory=dict)  # kept in the results' meta
+
+
+# -- worker side ------------------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(checkpoint: str) -> None:
+    import torch
+
+    os.environ["OMP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
+    from biroad.train.checkpoint import load_policy
+
+    _WORKER["policy"] = load_policy(checkpoint).eval()
+    _WORKER["envs"] = {}
+
+
+def run_episode(
+    task: str, role_config: str, seed: int, max_steps: int, video: str | None, camera: str
+) -> dict[str, Any]:
+    """Roll the worker's policy out on one episode; returns its record."""
+    import torch
+
+    from biroad.sim import constants as C
+    from biroad.sim import make
+
+    policy = _WORKER["policy"]
+    key = (task, role_config)
+    if key not in _WORKER["envs"]:
+        _WORKER["envs"][key] = make(
+            task,
+            role_config=role_config,
+            cameras=policy.cameras,
+            image_size=policy.image_size,
+            max_steps=max_steps,
+            point_cloud=False,
+        )
+    env = _WORKER["envs"][key]
+    start = time.perf_counter()
+    frames: list[np.ndarray] = []
+    renderer = None
+    if video:
+        from biroad.sim.render import Renderer
+
+        renderer = Renderer(env.sim.model, 256, 256)
+        cam_id = env.sim.cell.camera_ids[camera]
+        calls = [0]
+
+        def grab() -> None:  # called every 20 ms of simulated time: keep every other frame (25 fps)
+            calls[0] += 1
+            if calls[0] % 2 == 0:
+                frames.append(renderer.render(env.sim.cell.data, cam_id)[0].transpose(1, 2, 0))
+
+        env.sim.executor.frame_callback = grab
+    try:
+        obs, info = env.reset(seed=seed)
+        if renderer is not None:  # the first frame, also when the first keypose is refused
+            frames.append(renderer.render(env.sim.cell.data, cam_id)[0].transpose(1, 2, 0))
+        history = [obs[C.PROPRIO]] * policy.nhist
+        success, failure, steps = False, None, 0
+        for step in range(max_steps):
+            batch = {
+                k: torch.from_numpy(np.ascontiguousarray(obs[k]))[None]
+                for k in (C.RGB, C.DEPTH, C.INTRINSICS, C.EXTRINSICS)
+            }
+            batch["proprio"] = torch.from_numpy(np.stack(history[-policy.nhist :]))[None]
+            batch["instruction"] = [env.instruction]
+            gen = torch.Generator().manual_seed(seed * 1000 + step)
+            action = policy.predict(batch, generator=gen)[0].double().numpy()
+            obs, _, terminated, truncated, info = env.step(action)
+            history.append(obs[C.PROPRIO])
+            steps = step + 1
+            success, failure = info["success"], info["failure_reason"]
+            if terminated or truncated:
+                break
+    finally:
+        env.sim.executor.frame_callback = None
+        if renderer is not None:
+            renderer.close()
+    if video and frames:
+        import imageio.v2 as imageio
+
+        Path(video).parent.mkdir(parents=True, exist_ok=True)
+        imageio.mimwrite(video, frames + [frames[-1]] * 10, fps=25, macro_block_size=1)
+    return {
+        "task": task,
+        "role_config": role_config,
+        "seed": seed,
+        "success": bool(success),
+        "steps": steps,
+        "failure_reason": None if success else failure,
+        "seconds": round(time.perf_counter() - start, 3),
+    }
+
+
+class _Inline:
+    def __init__(self, fn, args) -> None:
+        self._fn, self._args = fn, args
+
+    def result(self):
+        return self._fn(*self._args)
+
+
+# -- main side ------------------------------------------------------------------------------------------
+
+
+def read_records(path: Path) -> list[dict[str, Any]]:
+    """The finished episodes of ``episodes.jsonl`` (a torn last line, from an interruption, is skipped)."""
+    if not path.is_file():
+        return []
+    records = []
+    lines = path.read_text().splitlines()
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:
+                continue  # cut off mid-write: that episode is not finished
+            raise ValueError(f"{path}: line {i + 1} is not a JSON record; fix or move the file") from None
+    return records
+
+
+def _drop_torn_tail(path: Path) -> None:
+    """Cut a last line that an interruption left half-written (it is no finished episode)."""
+    if not path.is_file():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with open(path, "r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
+
+
+def _append(path: Path, record: dict[str, Any]) -> None:
+    with open(path, "ab") as f:
+        f.write((json.dumps(record) + "\n").encode())
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _run_info(checkpoint: str) -> dict[str, Any]:
+    from biroad.train.checkpoint import resolve_checkpoint
+
+    ckpt = resolve_checkpoint(checkpoint)
+    meta = json.loads((ckpt / "meta.json").read_text())
+    train = meta.get("train_config", {})
+    tasks = None
+    run_cfg = ckpt.parent.parent / "config.json"
+    if run_cfg.is_file():
+        per_task = json.loads(run_cfg.read_text()).get("dataset", {}).get("per_task", {})
+        tasks = list(dict.fromkeys(k.split("/")[0] for k in per_task)) or None
+    return {
+        "checkpoint": str(ckpt),
+        "method": meta.get("method"),
+        "composition": train.get("composition"),
+        "seed": train.get("seed", 0),
+        "tasks": tasks,
+        "step": meta.get("step"),
+    }
+
+
+def evaluate(cfg: EvalConfig) -> Results:
+    """Evaluate (or resume evaluating) a checkpoint; returns the results (also in ``out/results.json``)."""
+    from biroad.data.seeds import eval_episodes
+    from biroad.sim import get_task
+
+    info = _run_info(cfg.checkpoint)
+    tasks = list(cfg.tasks or info["tasks"] or [])
+    if not tasks:
+        raise ValueError("no tasks to evaluate: pass tasks (the checkpoint does not record its training tasks)")
+    for t in tasks:
+        get_task(t)
+    method = cfg.method or info["method"] or "policy"
+    composition = cfg.composition or info["composition"] or "unknown"
+    train_seed = cfg.train_seed if cfg.train_seed is not None else int(info["seed"])
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    records_path = out / EPISODES_FILE
+    records = read_records(records_path)
+    _drop_torn_tail(records_path)
+    done = {(r["task"], r["role_config"], r["seed"]) for r in records}
+    jobs = []
+    for task in tasks:
+        for rc in ROLE_CONFIGS:
+            for i, seed in enumerate(eval_episodes(task, rc, cfg.episodes)):
+                if (task, rc, seed) in done:
+                    continue
+                video = str(out / "videos" / f"{task}_{rc}_{seed}.mp4") if i < cfg.videos else None
+                jobs.append((task, rc, seed, cfg.max_steps, video, cfg.video_camera))
+    bar = None
+    if cfg.progress and jobs:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs) + len(done), initial=len(done), desc=f"eval {method}", unit="ep", dynamic_ncols=True)
+    if jobs:
+        if cfg.workers > 1:
+            with ProcessPoolExecutor(
+                cfg.workers,
+                mp_context=mp.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(info["checkpoint"],),
+            ) as pool:
+                futures = [pool.submit(run_episode, *job) for job in jobs]
+                for fut in as_completed(futures):
+                    rec = fut.result()
+                    _append(records_path, rec)
+                    records.append(rec)
+                    if bar is not None:
+                        bar.update(1)
+        else:
+            _init_worker(info["checkpoint"])
+            for job in jobs:
+                rec = run_episode(*job)
+                _append(records_path, rec)
+                records.append(rec)
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+    results = records_to_results(
+        records,
+        method=method,
+        composition=composition,
+        train_seed=train_seed,
+        tasks=tasks,
+        episodes=cfg.episodes,
+        meta={"checkpoint": info["checkpoint"], "step": info["step"], **cfg.extra},
+    )
+    results.save(out / RESULTS_FILE, overwrite=True)  # derived from episodes.jsonl, rebuilt every run
+    return results
+
+
+def records_to_results(
+    records: list[dict[str, Any]],
+    *,
+    method: str,
+    composition: str,
+    train_seed: int,
+    tasks: list[str],
+    episodes: int,
+    meta: dict[str, Any] | None = None,
+) -> Results:
+    """Group episode records into a ``Results`` (only the evaluation seeds asked for, in seed order)."""
+    from biroad.data.seeds import eval_episodes
+
+    by_key = {(r["task"], r["role_config"], r["seed"]): r for r in records}
+    results = Results(methods=[method], tasks=tasks)
+    for task in tasks:
+        for rc in ROLE_CONFIGS:
+            eps = [by_key[(task, rc, s)] for s in eval_episodes(task, rc, episodes) if (task, rc, s) in by_key]
+            if not eps:
+                continue
+            results.add(
+                method,
+                composition,
+                task,
+                rc,
+                train_seed=train_seed,
+                meta=meta or {},
+                episodes=[{k: r[k] for k in ("seed", "success", "steps", "failure_reason", "seconds")} for r in eps],
+            )
+    return results

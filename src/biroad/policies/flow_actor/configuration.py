@@ -1,0 +1,136 @@
+"""Configuration and presets of the 3D flow-matching actor (3DFA-style)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from biroad.sim.constants import DEFAULT_CAMERAS
+
+# BiRoAD stages, named as in the paper's released implementation, and the paper's placements.
+STAGES: tuple[str, ...] = ("post_lang", "pre_self_attn", "post_self_attn", "position_head", "rotation_head")
+PLACEMENTS: dict[str, tuple[str, ...]] = {
+    "early": ("post_lang", "pre_self_attn"),
+    "middle": ("post_self_attn",),
+    "late": ("position_head", "rotation_head"),
+    "middle_late": ("post_self_attn", "position_head", "rotation_head"),
+    "full": STAGES,
+}
+BIROAD_VARIANTS = (None, "biroad", "paired_mlp")
+
+
+@dataclass(frozen=True)
+class FlowActorConfig:
+    """Every field of the architecture; saved with each checkpoint and used to rebuild it."""
+
+    # observation interface
+    cameras: tuple[str, ...] = DEFAULT_CAMERAS  # the cameras the policy reads (data order)
+    image_size: int = 128  # input images are image_size x image_size (PerAct2 / 3DFA: 128)
+    nhist: int = 3  # proprioception history (3DFA: 3)
+    instructions: tuple[str, ...] = ()  # the instructions the vocabulary is built from (set by training)
+
+    # sizes
+    embedding_dim: int = 120  # C (3DFA PerAct2: 120)
+    num_heads: int = 8  # attention heads (3DFA: 8)
+    backbone_channels: tuple[int, ...] = (64, 120)  # scratch CNN widths: the stem's, then one per stride-2 stage
+    backbone_stem: int = 4  # the stem patchifies by this stride (16 x 16 tokens per 128 x 128 camera)
+    backbone_weights: str | None = None  # a local safetensors file with the CNN's weights (pretrained elsewhere)
+    image_downsample: int = 1  # average-pool the images first (a cheaper, coarser variant)
+    num_lang_layers: int = 1  # self-attention over the instruction tokens
+    num_proprio_layers: int = 1  # proprio tokens attend to the scene
+    num_cross_layers: int = 2  # trajectory -> scene cross-attention (3DFA: 2)
+    num_shared_layers: int = 4  # self-attention over [trajectory || sampled scene] (3DFA: 4)
+    num_head_layers: int = 2  # per branch (position, rotation) (3DFA: 2)
+    ff_mult: float = 1.0  # feed-forward width / C (3DFA: 1, 4 in the language layer)
+    dropout: float = 0.1  # attention and feed-forward dropout (3DFA: 0.1)
+    num_scene_samples: int = 128  # scene tokens kept for self-attention (farthest-point sampling)
+    scene_abs_pos: bool = True  # add an embedding of each scene token's absolute xyz to its features
+    workspace_margin: float = 0.1  # m beyond the training data's bounds where positions are clamped
+
+    # flow matching
+    flow_steps: int = 5  # Euler steps at inference (3DFA: 5)
+    pos_loss_weight: float = 30.0  # 30 L1(pos) + 10 L1(rot6d) + BCE(gripper), as 3DFA
+    rot_loss_weight: float = 10.0
+    gripper_loss_weight: float = 1.0
+
+    # BiRoAD
+    biroad: str | None = None  # None, "biroad" or "paired_mlp" (the param-matched ablation)
+    biroad_placement: str = "full"  # early | middle | late | middle_late | full
+    biroad_mode: str = "residual"  # residual | direct
+    biroad_shared: bool = True  # one module for all stages (as the paper's release) or one per stage
+    biroad_hidden_dim: int | None = None  # hidden width of phi_S, phi_A (default C)
+    biroad_antisym_bias: bool = False  # the release's biased W_A (breaks exact antisymmetry)
+
+    def __post_init__(self) -> None:
+        if self.biroad not in BIROAD_VARIANTS:
+            raise ValueError(f"biroad must be one of {BIROAD_VARIANTS}, got {self.biroad!r}")
+        if self.biroad_placement not in PLACEMENTS:
+            raise ValueError(f"biroad_placement must be one of {sorted(PLACEMENTS)}, got {self.biroad_placement!r}")
+        if self.biroad_mode not in ("residual", "direct"):
+            raise ValueError(f"biroad_mode must be 'residual' or 'direct', got {self.biroad_mode!r}")
+        if self.embedding_dim % self.num_heads:
+            raise ValueError(f"embedding_dim {self.embedding_dim} must be divisible by num_heads {self.num_heads}")
+        if self.embedding_dim // self.num_heads < 6:
+            raise ValueError("each attention head needs at least 6 dims for the 3D rotary encoding")
+        if self.image_size % self.token_stride:
+            raise ValueError(f"image_size {self.image_size} must be divisible by the token stride {self.token_stride}")
+
+    @property
+    def token_stride(self) -> int:
+        """Pixels per scene token along each image axis."""
+        return self.image_downsample * self.backbone_stem * 2 ** (len(self.backbone_channels) - 1)
+
+    @property
+    def stages(self) -> tuple[str, ...]:
+        """The BiRoAD stages in use (empty without BiRoAD)."""
+        return PLACEMENTS[self.biroad_placement] if self.biroad else ()
+
+    def replace(self, **changes: Any) -> FlowActorConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def _preset(base: dict[str, Any]):
+    def make(**overrides: Any) -> FlowActorConfig:
+        return FlowActorConfig(**{**base, **overrides})
+
+    return make
+
+
+# Named presets. ``paper`` is 3DFA's PerAct2 setting (train with lr 1e-4, global batch 256, 500k steps);
+# ``cpu`` is sized to train on a 2-core machine in tens of minutes; ``debug`` is for tests.
+PRESETS = {
+    "debug": _preset(
+        {
+            "embedding_dim": 24,
+            "num_heads": 2,
+            "backbone_channels": (8, 16),
+            "num_cross_layers": 1,
+            "num_shared_layers": 1,
+            "num_head_layers": 1,
+            "num_scene_samples": 16,
+            "dropout": 0.0,
+            "flow_steps": 2,
+        }
+    ),
+    "cpu": _preset(
+        {
+            "embedding_dim": 60,
+            "num_heads": 5,
+            "backbone_channels": (32, 60),
+            "num_cross_layers": 2,
+            "num_shared_layers": 2,
+            "num_head_layers": 1,
+            "num_scene_samples": 48,
+            "dropout": 0.0,
+        }
+    ),
+    "paper": _preset({}),
+}
+
+# Training settings that go with each preset (used by ``biroad train`` unless given).
+TRAIN_DEFAULTS: dict[str, dict[str, Any]] = {
+    "debug": {"lr": 1e-3, "batch_size": 4, "steps": 4},
+    "cpu": {"lr": 5e-4, "batch_size": 32, "steps": 6000},
+    "paper": {"lr": 1e-4, "batch_size": 256, "steps": 500_000},
+}

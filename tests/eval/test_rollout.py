@@ -1,0 +1,70 @@
+"""The evaluator: per-episode records, resume, the results file."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from biroad.data import eval_episodes, store_path
+from biroad.eval.report import summary_table
+from biroad.eval.results import Results
+from biroad.eval.rollout import EvalConfig, evaluate, read_records
+from biroad.train import TrainConfig, train
+
+
+@pytest.fixture(scope="module")
+def run(tiny_store, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "r"
+    return train(
+        TrainConfig(
+            data=str(store_path(tiny_store, "train")),
+            out=str(out),
+            preset="debug",
+            composition="3_3",
+            steps=2,
+            batch_size=4,
+            progress=False,
+        )
+    )
+
+
+def test_evaluation_records_resumes_and_writes_results(run, tmp_path, monkeypatch):
+    import biroad.eval.rollout as ro
+
+    out = tmp_path / "eval"
+    res = evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=2, progress=False))
+    records = read_records(out / "episodes.jsonl")
+    assert len(records) == 4
+    assert {(r["task"], r["role_config"]) for r in records} == {("handover", "base"), ("handover", "reversed")}
+    assert [r["seed"] for r in records if r["role_config"] == "base"] == eval_episodes("handover", "base", 2)
+    for r in records:
+        assert set(r) == {"task", "role_config", "seed", "success", "steps", "failure_reason", "seconds"}
+        assert 1 <= r["steps"] <= 25 and (r["success"] or r["failure_reason"])
+    assert res.methods() == ["3DFA"] and res.compositions() == ["3_3"]
+    assert Results.load(out / "results.json").records[0].episodes is not None
+    summary_table(res)  # renders
+
+    # an interruption: the last record was cut off mid-write; only that episode is redone
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    (out / "episodes.jsonl").write_text("\n".join(lines[:3]) + "\n" + lines[3][:20])
+    calls = []
+    real = ro.run_episode
+    monkeypatch.setattr(ro, "run_episode", lambda *a: calls.append(a) or real(*a))
+    evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=2, progress=False))
+    assert len(calls) == 1
+    again = read_records(out / "episodes.jsonl")
+    assert len(again) == 4 and again[:3] == records[:3]
+    # a larger evaluation adds episodes, never redoing finished ones
+    calls.clear()
+    evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=3, progress=False))
+    assert len(calls) == 2
+    data = json.loads((out / "results.json").read_text())
+    assert all(len(r["episodes"]) == 3 for r in data["records"])
+
+
+def test_videos_of_chosen_episodes(run, tmp_path):
+    out = tmp_path / "eval"
+    evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=1, videos=1, progress=False, tasks=("handover",)))
+    videos = sorted((out / "videos").glob("*.mp4"))
+    assert len(videos) == 2 and all(v.stat().st_size > 1000 for v in videos)

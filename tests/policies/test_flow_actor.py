@@ -1,0 +1,206 @@
+"""The flow actor, its building blocks and the policy registry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from biroad.policies import get_policy, list_policies, make_policy, register_policy
+from biroad.policies.common.attention import AttentionBlock
+from biroad.policies.common.geometry import depth_to_pcd, farthest_point_sampling, quat_to_6d, sixd_to_quat
+from biroad.policies.common.text import Tokenizer, build_vocab
+from biroad.policies.flow_actor import PLACEMENTS, STAGES
+from biroad.sim.render import depth_to_points
+
+INSTRUCTIONS = ("hand the item over to the other arm", "pick up the plate")
+
+
+def synthetic_batch(policy, b: int = 2, seed: int = 0) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    cfg = policy.config
+    n, h = len(cfg.cameras), cfg.image_size
+    k = torch.tensor([[h, 0, (h - 1) / 2], [0, h, (h - 1) / 2], [0, 0, 1.0]])
+    e = torch.eye(4)
+    e[:3, 3] = torch.tensor([1.5, 0.0, 1.5])
+    e[:3, :3] = torch.tensor([[0.0, 0, -1], [1, 0, 0], [0, -1, 0]])  # looking along -x
+    quat = torch.nn.functional.normalize(torch.randn(b, 2, 4, generator=g), dim=-1)
+    pose = torch.cat(
+        [
+            torch.rand(b, 2, 3, generator=g) * 0.4 + torch.tensor([0.3, -0.2, 0.8]),
+            quat,
+            (torch.rand(b, 2, 1, generator=g) > 0.5).float(),
+        ],
+        dim=-1,
+    )
+    return {
+        "rgb": torch.randint(0, 255, (b, n, 3, h, h), generator=g, dtype=torch.uint8),
+        "depth": 1.0 + torch.rand(b, n, h, h, generator=g),
+        "intrinsics": k.expand(b, n, 3, 3).clone(),
+        "extrinsics": e.expand(b, n, 4, 4).clone(),
+        "proprio": pose[:, None].expand(b, cfg.nhist, 2, 8).clone(),
+        "action": pose[:, None],
+        "instruction": [INSTRUCTIONS[i % 2] for i in range(b)],
+    }
+
+
+def fitted(policy):
+    policy.fit_normalizer({"pos_min": torch.tensor([0.2, -0.5, 0.75]), "pos_max": torch.tensor([0.8, 0.5, 1.3])})
+    return policy
+
+
+@pytest.mark.parametrize("name", list_policies())
+@pytest.mark.parametrize("preset", ["debug", "cpu", "paper"])
+@pytest.mark.parametrize("biroad", [None, "biroad"])
+def test_every_policy_and_preset_trains_and_predicts(name, preset, biroad):
+    torch.manual_seed(0)
+    policy = fitted(make_policy(name, preset, instructions=INSTRUCTIONS, biroad=biroad))
+    batch = synthetic_batch(policy)
+    loss, info = policy.compute_loss(batch)
+    assert torch.isfinite(loss) and loss > 0
+    assert {"loss/pos", "loss/rot", "loss/gripper"} <= set(info)
+    loss.backward()
+    grads = [p.grad for p in policy.parameters() if p.requires_grad]
+    assert all(g is not None for g in grads[:5])
+    policy.eval()
+    out = policy.predict(batch, generator=torch.Generator().manual_seed(1))
+    assert out.shape == (2, 2, 8) and torch.isfinite(out).all()
+    torch.testing.assert_close(out[..., 3:7].norm(dim=-1), torch.ones(2, 2))
+    assert set(out[..., 7].unique().tolist()) <= {0.0, 1.0}
+    again = policy.predict(batch, generator=torch.Generator().manual_seed(1))
+    torch.testing.assert_close(out, again)  # seeded inference is deterministic
+
+
+@pytest.mark.parametrize("placement", sorted(PLACEMENTS))
+@pytest.mark.parametrize("shared", [True, False])
+@pytest.mark.parametrize("variant", ["biroad", "paired_mlp"])
+def test_each_placement_touches_exactly_its_stages(placement, shared, variant):
+    policy = fitted(
+        make_policy(
+            "flow_actor",
+            "debug",
+            instructions=INSTRUCTIONS,
+            biroad=variant,
+            biroad_placement=placement,
+            biroad_shared=shared,
+        )
+    )
+    policy.compute_loss(synthetic_batch(policy))
+    assert sorted(policy.stage_calls) == sorted(PLACEMENTS[placement])
+    assert set(PLACEMENTS[placement]) <= set(STAGES)
+    names = set(policy.biroad)
+    assert names == ({"shared"} if shared else set(PLACEMENTS[placement]))
+
+
+def test_without_biroad_no_stage_runs_and_biroad_adds_its_parameters():
+    plain = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS))
+    plain.compute_loss(synthetic_batch(plain))
+    assert plain.stage_calls == [] and len(plain.biroad) == 0
+    with_b = make_policy("flow_actor", "debug", instructions=INSTRUCTIONS, biroad="biroad")
+    n = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    from biroad.nn import BiRoAD
+
+    assert n(with_b) - n(plain) == n(BiRoAD(plain.config.embedding_dim))
+
+
+def test_stage_outputs_change_with_biroad_in_direct_mode():
+    # in direct mode the stage replaces the features: changing BiRoAD's weights changes the output
+    policy = fitted(
+        make_policy(
+            "flow_actor",
+            "debug",
+            instructions=INSTRUCTIONS,
+            biroad="biroad",
+            biroad_mode="direct",
+            biroad_placement="late",
+        )
+    )
+    policy.eval()
+    batch = synthetic_batch(policy)
+    enc = policy.encode(batch)
+    x, t = torch.randn(2, 2, 9), torch.full((2,), 0.3)
+    a = policy.head(x, t, enc)
+    with torch.no_grad():
+        for p in policy.biroad.parameters():
+            p.add_(0.5)
+    assert not torch.allclose(a, policy.head(x, t, enc))
+
+
+def test_bad_configs_and_inputs_are_refused():
+    with pytest.raises(ValueError, match="biroad_placement"):
+        make_policy("flow_actor", "debug", biroad="biroad", biroad_placement="everywhere")
+    with pytest.raises(ValueError, match="biroad must be"):
+        make_policy("flow_actor", "debug", biroad="yes")
+    with pytest.raises(KeyError, match="Did you mean 'flow_actor'"):
+        get_policy("flow_actr")
+    with pytest.raises(KeyError, match="no preset"):
+        make_policy("flow_actor", "huge")
+    policy = make_policy("flow_actor", "debug", instructions=INSTRUCTIONS)
+    with pytest.raises(RuntimeError, match="normaliser"):
+        policy.predict(synthetic_batch(policy))
+    fitted(policy)
+    bad = synthetic_batch(policy)
+    bad["rgb"] = bad["rgb"][:, :2]
+    with pytest.raises(ValueError, match="expected rgb of shape"):
+        policy.predict(bad)
+    with pytest.raises(ValueError, match="registered already"):
+        register_policy("flow_actor", config=object, presets={"debug": 0, "cpu": 0, "paper": 0})(type(policy))
+
+
+# -- building blocks ------------------------------------------------------------------------------
+
+
+def test_rotary_attention_depends_on_relative_positions_only():
+    torch.manual_seed(0)
+    for cross in (False, True):
+        block = AttentionBlock(24, 2, cross=cross, rotary=True).eval()
+        x, ctx = torch.randn(2, 5, 24), torch.randn(2, 7, 24)
+        pos, cpos = torch.randn(2, 5, 3), torch.randn(2, 7, 3)
+        shift = torch.tensor([0.3, -1.2, 0.7])
+        kw = {"ctx": ctx, "ctx_pos": cpos} if cross else {}
+        kw_s = {"ctx": ctx, "ctx_pos": cpos + shift} if cross else {}
+        a = block(x, pos=pos, **kw)
+        b = block(x, pos=pos + shift, **kw_s)
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+        c = block(x, pos=pos * 1.5, **kw)  # not invariant to scaling: positions matter
+        assert not torch.allclose(a, c, atol=1e-3)
+
+
+def test_depth_to_pcd_matches_the_simulator():
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.5, 2.0, (4, 6)).astype(np.float32)
+    k = np.array([[5.0, 0, 2.5], [0, 5.0, 1.5], [0, 0, 1]])
+    e = np.eye(4)
+    e[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    e[:3, 3] = [0.1, 0.2, 0.3]
+    ref = depth_to_points(depth, k, e)
+    got = depth_to_pcd(
+        torch.from_numpy(depth)[None, None],
+        torch.from_numpy(k).float()[None, None],
+        torch.from_numpy(e).float()[None, None],
+    )[0, 0]
+    np.testing.assert_allclose(got.numpy(), ref, atol=1e-5)
+
+
+def test_rotation_6d_round_trip():
+    q = torch.nn.functional.normalize(torch.randn(100, 4), dim=-1)
+    back = sixd_to_quat(quat_to_6d(q))
+    assert ((back * q).sum(-1).abs() > 1 - 1e-5).all()
+    assert (back[..., 3] >= 0).all()
+
+
+def test_farthest_point_sampling():
+    pts = torch.cat([torch.zeros(50, 3), torch.eye(3), -torch.eye(3)])[None].repeat(2, 1, 1)
+    idx = farthest_point_sampling(pts, 7)
+    assert idx.shape == (2, 7)
+    chosen = pts[0, idx[0]]
+    assert (chosen.norm(dim=-1) > 0.5).sum() == 6  # the six far points are all taken
+    torch.testing.assert_close(idx, farthest_point_sampling(pts, 7))
+    assert farthest_point_sampling(pts, 100).shape == (2, pts.shape[1])
+
+
+def test_tokenizer():
+    tok = Tokenizer(build_vocab(INSTRUCTIONS), max_len=8)
+    ids, pad = tok(["Pick up the PLATE!", "juggle"])
+    assert ids.shape == (2, 8) and pad[0].sum() == 4
+    assert ids[1, 0] == tok.index["<unk>"]

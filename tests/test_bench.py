@@ -1,0 +1,46 @@
+"""The experiment runner end to end, at debug size."""
+
+from __future__ import annotations
+
+import json
+
+from biroad.bench import EXPERIMENTS, FLOW, FLOW_BIROAD, Experiment, run_experiment
+from biroad.eval.results import Results
+
+
+def test_named_experiments_exist():
+    assert {"quick", "main-flow"} <= set(EXPERIMENTS)
+    assert EXPERIMENTS["main-flow"].compositions == ("50_50", "95_5")
+    assert EXPERIMENTS["main-flow"].eval_episodes == 50
+
+
+def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys):
+    exp = Experiment(
+        name="tiny",
+        description="smoke",
+        methods=(FLOW, FLOW_BIROAD),
+        compositions=("2_1",),
+        tasks=("handover",),
+        train_episodes=2,
+        val_episodes=1,
+        eval_episodes=1,
+        preset="debug",
+        steps=2,
+        batch_size=2,
+        val_every=2,
+        image_size=32,
+    )
+    res = run_experiment(exp, tmp_path, workers=1, progress=True)
+    out = capsys.readouterr().out
+    assert "| 3DFA |" in out and "| 3DFA + BiRoAD |" in out and "**2:1**" in out
+    assert res.methods() == ["3DFA", "3DFA + BiRoAD"]
+    folder = tmp_path / "tiny"
+    on_disk = Results.load(folder / "results.json")
+    assert len(on_disk) == 4 and all(r.episodes for r in on_disk.records)
+    assert (folder / "report" / "summary.md").is_file() and (folder / "report" / "per_task.png").is_file()
+    timings = json.loads((folder / "timings.json").read_text())
+    assert {"collect", "train/3dfa-2_1", "eval/3dfa-biroad-2_1"} <= set(timings)
+    # a second run only renders: nothing is trained or evaluated again
+    before = sorted(p.name for p in (folder / "runs" / "3dfa-2_1" / "checkpoints").iterdir())
+    run_experiment(exp, tmp_path, workers=1, progress=False)
+    assert sorted(p.name for p in (folder / "runs" / "3dfa-2_1" / "checkpoints").iterdir()) == before

@@ -1,0 +1,177 @@
+"""The trainer: exact resume, checkpoints, refusals, DDP."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from biroad.data import store_path
+from biroad.train import CheckpointError, TrainConfig, load_policy, train
+from biroad.train.checkpoint import resolve_checkpoint
+from biroad.train.trainer import method_label
+
+
+def cfg(tiny_store, out, **kw) -> TrainConfig:
+    base = dict(
+        data=str(store_path(tiny_store, "train")),
+        val=str(store_path(tiny_store, "val")),
+        out=str(out),
+        preset="debug",
+        composition="3_2",
+        steps=3,
+        batch_size=4,
+        val_every=2,
+        ckpt_every=2,
+        log_every=1,
+        progress=False,
+        policy_overrides={"biroad": "biroad"},
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def weights(run) -> dict[str, torch.Tensor]:
+    return load_file(str(resolve_checkpoint(run / "last.json") / "model.safetensors"))
+
+
+def test_two_steps_then_resume_equals_three_steps_straight(tiny_store, tmp_path):
+    straight = train(cfg(tiny_store, tmp_path / "a", steps=3))
+    train(cfg(tiny_store, tmp_path / "b", steps=2, schedule_steps=3))  # as if stopped after 2 of 3 steps
+    resumed = train(cfg(tiny_store, tmp_path / "b", steps=3), resume=True)
+    wa, wb = weights(straight), weights(resumed)
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0, msg=k)
+    # the optimiser moved the weights at all
+    init = train(cfg(tiny_store, tmp_path / "c", steps=1))
+    assert any(not torch.equal(weights(init)[k], wa[k]) for k in wa)
+
+
+def test_run_folder_layout_metrics_and_best(tiny_store, tmp_path):
+    run = train(cfg(tiny_store, tmp_path / "r", steps=4))
+    best = json.loads((run / "best.json").read_text())
+    assert "val/pos_acc_1cm" in best and (run / best["path"] / "policy.json").is_file()
+    assert json.loads((run / "last.json").read_text())["step"] == 4
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert any("val/pos_acc_1cm" in x for x in lines) and any("train/loss" in x for x in lines)
+    assert list((run / "tb").iterdir())  # tensorboard events
+    config = json.loads((run / "config.json").read_text())
+    assert config["method"] == "3DFA + BiRoAD" and config["dataset"]["episodes"] == 5
+
+
+def test_never_overwrites_and_refuses_other_settings(tiny_store, tmp_path):
+    train(cfg(tiny_store, tmp_path / "r", steps=2))
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(cfg(tiny_store, tmp_path / "r", steps=2))
+    with pytest.raises(ValueError, match="composition: run has '3_2', asked for '2_2'"):
+        train(cfg(tiny_store, tmp_path / "r", steps=3, composition="2_2"), resume=True)
+    with pytest.raises(FileNotFoundError, match="nothing to resume"):
+        train(cfg(tiny_store, tmp_path / "new", steps=2), resume=True)
+
+
+def test_checkpoint_round_trip_and_mismatch_refusal(tiny_store, tmp_path):
+    run = train(cfg(tiny_store, tmp_path / "r", steps=2))
+    ckpt = resolve_checkpoint(run)
+    policy = load_policy(run).eval()
+    from tests.policies.test_flow_actor import synthetic_batch
+
+    batch = synthetic_batch(policy)
+    a = policy.predict(batch, generator=torch.Generator().manual_seed(0))
+    b = load_policy(ckpt).eval().predict(batch, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(a, b)
+    assert policy.config.biroad == "biroad" and policy.config.cameras == ("front", "wrist_left", "wrist_right")
+
+    # a config that does not fit the weights
+    spec = json.loads((ckpt / "policy.json").read_text())
+    spec["config"]["embedding_dim"] = 48
+    (ckpt / "policy.json").write_text(json.dumps(spec))
+    with pytest.raises(CheckpointError, match="shape mismatch"):
+        load_policy(ckpt)
+    spec["config"]["embedding_dim"] = 24
+    spec["config"]["biroad"] = None
+    (ckpt / "policy.json").write_text(json.dumps(spec))
+    with pytest.raises(CheckpointError, match="unexpected .*biroad"):
+        load_policy(ckpt)
+    spec["config"]["biroad"] = "biroad"
+    spec["config"]["colour_jitter"] = 0.3
+    (ckpt / "policy.json").write_text(json.dumps(spec))
+    with pytest.raises(CheckpointError, match="no fields \\['colour_jitter'\\]"):
+        load_policy(ckpt)
+    del spec["config"]["colour_jitter"]
+    (ckpt / "policy.json").write_text(json.dumps(spec))
+    state = load_file(str(ckpt / "model.safetensors"))
+    state.pop("pos_out.2.weight")
+    save_file(state, str(ckpt / "model.safetensors"))
+    with pytest.raises(CheckpointError, match="missing \\['pos_out.2.weight'\\]"):
+        load_policy(ckpt)
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_policy(tmp_path / "nowhere")
+
+
+def test_method_labels():
+    from biroad.policies import make_policy
+
+    t = TrainConfig(data="x", out="y")
+    lab = lambda **kw: method_label("flow_actor", make_policy("flow_actor", "debug", **kw).config, t)  # noqa: E731
+    assert lab() == "3DFA"
+    assert lab(biroad="biroad") == "3DFA + BiRoAD"
+    assert lab(biroad="biroad", biroad_placement="late") == "3DFA + BiRoAD (late)"
+    assert lab(biroad="biroad", biroad_mode="direct") == "3DFA + BiRoAD (direct)"
+    assert lab(biroad="paired_mlp") == "3DFA + Param.-matched MLP (full)"
+    aug = TrainConfig(data="x", out="y", augment="arm_swap", oversample=True)
+    assert method_label("flow_actor", make_policy("flow_actor", "debug").config, aug) == (
+        "3DFA + arm-swap augmentation + minority oversampling"
+    )
+
+
+@pytest.mark.slow
+def test_ddp_two_processes_with_torchrun(tiny_store, tmp_path):
+    out = tmp_path / "ddp"
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--master_port",
+        str(port),
+        "-m",
+        "biroad.cli.main",
+        "train",
+        "--data",
+        str(store_path(tiny_store, "train")),
+        "--val",
+        str(store_path(tiny_store, "val")),
+        "--out",
+        str(out),
+        "--preset",
+        "debug",
+        "--composition",
+        "3_2",
+        "--steps",
+        "2",
+        "--batch-size",
+        "2",
+        "--val-every",
+        "2",
+        "--no-progress",
+        "--device",
+        "cpu",
+        "--biroad",
+        "biroad",
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads((out / "last.json").read_text())["step"] == 2
+    load_policy(out)
