@@ -20,6 +20,7 @@ from biroad.sim import constants as C
 from biroad.sim.geometry import gripper_rot, rot_z, top_down, yaw_quat
 from biroad.sim.tasks.base import SceneView, Task, keypose_row, register_task
 from biroad.sim.tasks.handover import _grasp_yaw
+from biroad.sim.tasks.parts import panel
 from biroad.sim.workcell import OBJECT_AFFINITY, OBJECT_BIT
 
 CABINET, DRAWER, ITEM = "cabinet", "drawer", "drawer_item"
@@ -48,19 +49,6 @@ CAB_COLOURS = ((0.85, 0.85, 0.8), (0.55, 0.42, 0.3), (0.45, 0.55, 0.65))
 ITEM_COLOURS = ((0.2, 0.6, 0.9), (0.9, 0.3, 0.2), (0.25, 0.75, 0.35), (0.95, 0.8, 0.15))
 
 
-def _panel(body: mujoco.MjsBody, name: str, centre, half, rgba) -> None:
-    body.add_geom(
-        name=name,
-        type=mujoco.mjtGeom.mjGEOM_BOX,
-        pos=list(centre),
-        size=list(half),
-        rgba=rgba,
-        contype=OBJECT_BIT,
-        conaffinity=OBJECT_AFFINITY,
-        friction=[0.8, 0.01, 0.001],
-    )
-
-
 @register_task("put_item_in_drawer")
 class PutItemInDrawer(Task):
     instruction = "open the drawer and put the item inside"
@@ -73,13 +61,13 @@ class PutItemInDrawer(Task):
         wood = [*CAB_COLOURS[0], 1.0]
         cab = spec.worldbody.add_body(name=CABINET, mocap=True, pos=[0.7, 0.2, C.TABLE_TOP_Z])
         d, w, h, t = CAB_DEPTH / 2, CAB_WIDTH / 2, CAB_HEIGHT, WALL / 2
-        _panel(cab, "cabinet/bottom", (0, 0, t), (d, w, t), wood)
-        _panel(cab, "cabinet/top", (0, 0, h - t), (d, w, t), wood)
-        _panel(cab, "cabinet/back", (-d + t, 0, h / 2), (t, w, h / 2), wood)
+        panel(cab, "cabinet/bottom", (0, 0, t), (d, w, t), wood)
+        panel(cab, "cabinet/top", (0, 0, h - t), (d, w, t), wood)
+        panel(cab, "cabinet/back", (-d + t, 0, h / 2), (t, w, h / 2), wood)
         for side in (-1, 1):
-            _panel(cab, f"cabinet/side{side:+d}", (0, side * (w - t), h / 2), (d, t, h / 2), wood)
-        _panel(cab, "cabinet/front_low", (d - t, 0, DRAWER_Z0 / 2), (t, w, DRAWER_Z0 / 2), wood)
-        _panel(cab, "cabinet/shelf", (0, 0, DRAWER_Z0 - t), (d, w, t), wood)
+            panel(cab, f"cabinet/side{side:+d}", (0, side * (w - t), h / 2), (d, t, h / 2), wood)
+        panel(cab, "cabinet/front_low", (d - t, 0, DRAWER_Z0 / 2), (t, w, DRAWER_Z0 / 2), wood)
+        panel(cab, "cabinet/shelf", (0, 0, DRAWER_Z0 - t), (d, w, t), wood)
 
         drawer = cab.add_body(name=DRAWER, pos=[0, 0, 0])
         drawer.mass = 0.6
@@ -99,10 +87,10 @@ class PutItemInDrawer(Task):
         front = [*CAB_COLOURS[0], 1.0]
         ix, iy = INNER
         wall_h = (DRAWER_WALL_TOP - DRAWER_Z0) / 2
-        _panel(drawer, "drawer/floor", (0, 0, DRAWER_Z0 + 0.003), (ix + 0.01, iy + 0.01, 0.0025), front)
-        _panel(drawer, "drawer/back", (-ix - 0.005, 0, DRAWER_Z0 + wall_h), (0.005, iy + 0.01, wall_h), front)
+        panel(drawer, "drawer/floor", (0, 0, DRAWER_Z0 + 0.003), (ix + 0.01, iy + 0.01, 0.0025), front)
+        panel(drawer, "drawer/back", (-ix - 0.005, 0, DRAWER_Z0 + wall_h), (0.005, iy + 0.01, wall_h), front)
         for side in (-1, 1):
-            _panel(
+            panel(
                 drawer,
                 f"drawer/side{side:+d}",
                 (0, side * (iy + 0.005), DRAWER_Z0 + wall_h),
@@ -110,7 +98,7 @@ class PutItemInDrawer(Task):
                 front,
             )
         face_h = (CAB_HEIGHT - WALL - DRAWER_Z0) / 2 - 0.004  # 4 mm clear of the cabinet's top panel
-        _panel(
+        panel(
             drawer,
             "drawer/face",
             (d + 0.008, 0, DRAWER_Z0 + face_h + 0.002),
@@ -119,7 +107,7 @@ class PutItemInDrawer(Task):
         )
         metal = [0.25, 0.25, 0.28, 1.0]
         for dz in (-0.03, 0.03):
-            _panel(
+            panel(
                 drawer,
                 f"drawer/handle_post{dz:+.2f}",
                 (HANDLE[0] - 0.022, 0, HANDLE[2] + dz),
