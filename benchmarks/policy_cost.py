@@ -4,8 +4,8 @@ Prints, for the ``cpu`` and ``paper`` presets (synthetic batches of the real sha
 128 x 128):
   * training steps per second (forward, backward, AdamW step; interleaved rounds, medians) and the
     ratio + BiRoAD / base;
-  * peak memory of a training step (each variant in its own subprocess: peak RSS minus the RSS before
-    the first step);
+  * peak memory of training (each variant in fresh subprocesses: the peak RSS of three training steps
+    minus that of the same process without them);
   * inference milliseconds per keypose (batch 1, the preset's flow steps);
   * BiRoAD's share of the parameters;
 and, with ``--episodes``, evaluation episodes per minute in the simulator (one worker, cpu preset).
@@ -58,17 +58,16 @@ def step_fn(policy, batch):
     return step
 
 
-def memory_child(preset: str, biroad: bool, b: int, threads: int) -> None:
+def memory_child(preset: str, biroad: bool, b: int, threads: int, steps: int) -> None:
+    """Peak resident memory (kB) of a process that builds the policy and a batch, then trains ``steps``."""
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     policy = build(preset, biroad)
     batch = batch_for(policy, b)
     step = step_fn(policy, batch)
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    for _ in range(3):
+    for _ in range(steps):
         step()
-    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"peak_kb": after - before}))
+    print(json.dumps({"peak_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
 
 
 def main() -> None:
@@ -77,10 +76,12 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=16, help="training batch (the paper's global batch is 256)")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=0, help="also time this many simulator episodes")
-    parser.add_argument("--memory-child", nargs=2, help=argparse.SUPPRESS)
+    parser.add_argument("--memory-child", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.memory_child:
-        memory_child(args.memory_child[0], args.memory_child[1] == "1", args.batch, args.threads)
+        memory_child(
+            args.memory_child[0], args.memory_child[1] == "1", args.batch, args.threads, int(args.memory_child[2])
+        )
         return
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} thread(s), batch {args.batch}, 3 cameras at 128x128")
