@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from biroad.data import augment as A
-from biroad.data.store import DemoStore, open_dataset
+from biroad.data.store import DemoStore, open_dataset, row_arrays
 
 try:
     from torch.utils.data import Dataset
@@ -34,20 +34,6 @@ except ImportError:  # pragma: no cover - torch is a dependency; keep biroad.dat
     Dataset = object  # type: ignore[misc,assignment]
 
 AUGMENTS = (None, "arm_swap", "mirror")
-_LOAD_KEYS = (
-    "rgb",
-    "depth",
-    "intrinsics",
-    "extrinsics",
-    "proprio",
-    "action",
-    "task_id",
-    "role_config",
-    "episode",
-    "step",
-    "seed",
-    "roles",
-)
 
 
 def parse_composition(composition: str) -> tuple[int, int]:
@@ -111,7 +97,7 @@ class KeyposeDataset(Dataset):
                     rows.append(np.arange(start, start + n))
         self.rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
         # one bulk read of the selected rows, kept in memory (fast random access for the DataLoader)
-        self._data = {key: store.read(key, self.rows) for key in _LOAD_KEYS}
+        self._data = {key: store.read(key, self.rows) for key in row_arrays(store.settings)}
         self.index = self._build_index()
 
     def _build_index(self) -> np.ndarray:

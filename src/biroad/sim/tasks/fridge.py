@@ -21,7 +21,7 @@ import numpy as np
 from biroad.sim import constants as C
 from biroad.sim.geometry import gripper_rot, top_down, yaw_quat
 from biroad.sim.tasks.base import SceneView, Task, keypose_row, register_task
-from biroad.sim.tasks.parts import SideDoor, panel
+from biroad.sim.tasks.parts import SideDoor, decor, panel
 from biroad.sim.workcell import OBJECT_AFFINITY, OBJECT_BIT
 
 FRIDGE, DOOR, BOTTLE = "fridge", "fridge_door", "bottle"
@@ -75,14 +75,8 @@ class PutBottleInFridge(Task):
             conaffinity=OBJECT_AFFINITY,
             friction=[1.0, 0.01, 0.001],
         )
-        bottle.add_geom(
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[0.012, 0.02, 0],
-            pos=[0, 0, BOTTLE_H / 2 + 0.02],
-            rgba=[0.9, 0.9, 0.9, 1.0],
-            contype=0,
-            conaffinity=0,
-            mass=0,
+        decor(
+            bottle, mujoco.mjtGeom.mjGEOM_CYLINDER, [0.012, 0.02, 0], [0, 0, BOTTLE_H / 2 + 0.02], [0.9, 0.9, 0.9, 1.0]
         )
 
     def sample(self, rng: np.random.Generator) -> dict[str, Any]:

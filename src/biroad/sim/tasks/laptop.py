@@ -22,6 +22,7 @@ import numpy as np
 from biroad.sim import constants as C
 from biroad.sim.geometry import gripper_rot, top_down, yaw_quat
 from biroad.sim.tasks.base import SceneView, Task, keypose_row, register_task
+from biroad.sim.tasks.parts import decor
 from biroad.sim.workcell import OBJECT_AFFINITY, OBJECT_BIT
 
 LAPTOP, STAND = "laptop", "laptop_stand"
@@ -70,24 +71,14 @@ class LiftLaptop(Task):
             **col,
         )
         # the lid's seam and a trackpad, painted on (visual only)
-        body.add_geom(
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[HALF[0] - 0.005, HALF[1] - 0.005, 0.0005],
-            pos=[0, 0, 0.002],
-            rgba=[0.5, 0.5, 0.55, 1.0],
-            contype=0,
-            conaffinity=0,
-            mass=0,
+        decor(
+            body,
+            mujoco.mjtGeom.mjGEOM_BOX,
+            [HALF[0] - 0.005, HALF[1] - 0.005, 0.0005],
+            [0, 0, 0.002],
+            [0.5, 0.5, 0.55, 1.0],
         )
-        body.add_geom(
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[0.03, 0.04, 0.0006],
-            pos=[0.06, 0, HALF[2]],
-            rgba=[0.85, 0.85, 0.9, 1.0],
-            contype=0,
-            conaffinity=0,
-            mass=0,
-        )
+        decor(body, mujoco.mjtGeom.mjGEOM_BOX, [0.03, 0.04, 0.0006], [0.06, 0, HALF[2]], [0.85, 0.85, 0.9, 1.0])
 
     def sample(self, rng: np.random.Generator) -> dict[str, Any]:
         return {

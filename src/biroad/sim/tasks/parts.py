@@ -27,6 +27,14 @@ def panel(body: mujoco.MjsBody, name: str, centre, half, rgba, *, friction=(0.8,
     )
 
 
+def decor(body: mujoco.MjsBody, geom_type: mujoco.mjtGeom, size, pos, rgba, *, quat=None) -> None:
+    """A visual-only geom (no collision, no mass): a label, a seam, a sole."""
+    kw = {} if quat is None else {"quat": list(quat)}
+    body.add_geom(
+        type=geom_type, size=list(size), pos=list(pos), rgba=list(rgba), contype=0, conaffinity=0, mass=0, **kw
+    )
+
+
 @dataclass(frozen=True)
 class SideDoor:
     """A door on a vertical hinge at the front of a box-shaped object, with a vertical bar handle.

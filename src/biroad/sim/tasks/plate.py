@@ -22,6 +22,7 @@ import numpy as np
 from biroad.sim import constants as C
 from biroad.sim.geometry import gripper_rot, top_down, yaw_quat
 from biroad.sim.tasks.base import SceneView, Task, keypose_row, register_task
+from biroad.sim.tasks.parts import decor
 from biroad.sim.workcell import OBJECT_AFFINITY, OBJECT_BIT
 
 PLATE = "plate"
@@ -71,15 +72,13 @@ class PickUpPlate(Task):
         # a painted rim (visual only) so the plate reads as a plate in the images
         for k in range(16):
             a = 2 * np.pi * k / 16
-            body.add_geom(
-                type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[0.004, 0.021, 0.0008],
-                pos=[0.093 * np.cos(a), 0.093 * np.sin(a), FOOT_H + THICK + 0.0008],
+            decor(
+                body,
+                mujoco.mjtGeom.mjGEOM_BOX,
+                [0.004, 0.021, 0.0008],
+                [0.093 * np.cos(a), 0.093 * np.sin(a), FOOT_H + THICK + 0.0008],
+                [0.3, 0.45, 0.7, 1.0],
                 quat=[np.cos(a / 2), 0, 0, np.sin(a / 2)],
-                rgba=[0.3, 0.45, 0.7, 1.0],
-                contype=0,
-                conaffinity=0,
-                mass=0.0,
             )
 
     def sample(self, rng: np.random.Generator) -> dict[str, Any]:

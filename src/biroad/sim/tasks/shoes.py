@@ -21,7 +21,7 @@ from biroad.sim import constants as C
 from biroad.sim.geometry import rot_x, top_down, yaw_quat
 from biroad.sim.tasks.base import SceneView, Task, keypose_row, register_task
 from biroad.sim.tasks.handover import _grasp_yaw
-from biroad.sim.tasks.parts import panel
+from biroad.sim.tasks.parts import decor, panel
 from biroad.sim.workcell import OBJECT_AFFINITY, OBJECT_BIT
 
 BOX, LID = "shoebox", "shoebox_lid"
@@ -98,14 +98,12 @@ class TakeShoesOutOfBox(Task):
                 conaffinity=OBJECT_AFFINITY,
                 friction=[1.0, 0.01, 0.001],
             )
-            shoe.add_geom(
-                type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[0.02, SHOE[1] * 0.9, 0.012],
-                pos=[-SHOE[0] + 0.02, 0, SHOE[2] + 0.012],
-                rgba=[0.9, 0.9, 0.9, 1.0],
-                contype=0,
-                conaffinity=0,
-                mass=0,
+            decor(
+                shoe,
+                mujoco.mjtGeom.mjGEOM_BOX,
+                [0.02, SHOE[1] * 0.9, 0.012],
+                [-SHOE[0] + 0.02, 0, SHOE[2] + 0.012],
+                [0.9, 0.9, 0.9, 1.0],
             )
 
     def sample(self, rng: np.random.Generator) -> dict[str, Any]:
