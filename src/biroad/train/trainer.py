@@ -308,7 +308,8 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
         vstore = open_dataset(cfg.val, check_values=rank == 0)
         if tuple(vstore.tasks) != tuple(store.tasks):
             raise ValueError(f"the validation store holds tasks {vstore.tasks}, the training store {store.tasks}")
-        nb, nr = (len(vstore.episodes(t, c)) for t, c in ((tasks[0], 0), (tasks[0], 1)))
+        # every validation episode the store holds for these tasks (the smallest pool sets the count)
+        nb, nr = (min(len(vstore.episodes(t, c)) for t in tasks) for c in (0, 1))
         val_set = KeyposeDataset(vstore, composition=f"{nb}_{nr}", tasks=tasks, validate=False)
 
     torch.manual_seed(cfg.seed + rank)
