@@ -44,3 +44,25 @@ def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys):
     before = sorted(p.name for p in (folder / "runs" / "3dfa-2_1" / "checkpoints").iterdir())
     run_experiment(exp, tmp_path, workers=1, progress=False)
     assert sorted(p.name for p in (folder / "runs" / "3dfa-2_1" / "checkpoints").iterdir()) == before
+
+
+def test_every_named_experiment_has_distinct_method_names():
+    from biroad.policies import make_policy
+    from biroad.train import TrainConfig, method_label
+
+    for exp in EXPERIMENTS.values():
+        labels = [
+            method_label(
+                m.policy,
+                make_policy(m.policy, "debug", **m.overrides).config,
+                TrainConfig(data="x", out="y", augment=m.augment, oversample=m.oversample),
+            )
+            for m in exp.methods
+        ]
+        assert len(set(labels)) == len(labels), (exp.name, labels)
+    assert "3DFA + Param.-matched MLP (full)" in [
+        method_label(
+            "flow_actor", make_policy("flow_actor", "debug", **m.overrides).config, TrainConfig(data="x", out="y")
+        )
+        for m in EXPERIMENTS["ablations"].methods
+    ]

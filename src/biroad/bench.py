@@ -73,6 +73,35 @@ EXPERIMENTS: dict[str, Experiment] = {
         steps=500,
         val_every=250,
     ),
+    "ablations": Experiment(
+        name="ablations",
+        description="the paper's ablation table at 95:5: BiRoAD direct, early, middle, late, middle+late, full, "
+        "and the param-matched MLP at the full placement, against the plain flow actor (cpu preset)",
+        methods=(
+            FLOW,
+            MethodSpec(overrides={"biroad": "biroad", "biroad_mode": "direct"}),
+            *(
+                MethodSpec(overrides={"biroad": "biroad", "biroad_placement": p})
+                for p in ("early", "middle", "late", "middle_late")
+            ),
+            MethodSpec(overrides={"biroad": "paired_mlp", "biroad_placement": "full"}),
+            FLOW_BIROAD,
+        ),
+        compositions=("95_5",),
+    ),
+    "data-baselines": Experiment(
+        name="data-baselines",
+        description="the supplementary's data-level baselines at 95:5: arm-swap augmentation and minority "
+        "oversampling, with the exact mirror augmentation beside them, against the flow actor and + BiRoAD",
+        methods=(
+            FLOW,
+            MethodSpec(augment="arm_swap"),
+            MethodSpec(oversample=True),
+            MethodSpec(augment="mirror"),
+            FLOW_BIROAD,
+        ),
+        compositions=("95_5",),
+    ),
     "main-flow": Experiment(
         name="main-flow",
         description="flow actor vs + BiRoAD (full, residual) at 50:50 and 95:5 on every family, cpu preset, "
