@@ -67,7 +67,28 @@ def memory_child(preset: str, biroad: bool, b: int, threads: int, steps: int) ->
     step = step_fn(policy, batch)
     for _ in range(steps):
         step()
-    print(json.dumps({"peak_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
+    print(json.dumps({"peak_kb": peak_rss_kb()}))
+
+
+def peak_rss_kb() -> int:
+    """This process's peak resident set. Linux's ``VmHWM`` starts afresh at ``exec``; ``ru_maxrss`` would
+    carry over the high-water mark of the (large) parent that forked this process."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
+def peak_mb(args, preset: str, biroad: bool, steps: int) -> float:
+    """Peak RSS (MB) of a fresh process that builds the policy and batch and trains ``steps`` steps."""
+    cmd = [sys.executable, __file__, "--batch", str(args.batch), "--threads", str(args.threads)]
+    cmd += ["--memory-child", preset, "1" if biroad else "0", str(steps)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])["peak_kb"] / 1024
 
 
 def main() -> None:
@@ -104,25 +125,7 @@ def main() -> None:
                 s()
                 times[v].append(time.perf_counter() - t0)
         t = {v: statistics.median(x) for v, x in times.items()}
-        mem = {}
-        for v in (False, True):
-            out = subprocess.run(
-                [
-                    sys.executable,
-                    __file__,
-                    "--batch",
-                    str(args.batch),
-                    "--threads",
-                    str(args.threads),
-                    "--memory-child",
-                    preset,
-                    "1" if v else "0",
-                ],
-                capture_output=True,
-                text=True,
-                check=True,
-            )
-            mem[v] = json.loads(out.stdout.strip().splitlines()[-1])["peak_kb"] / 1024
+        mem = {v: peak_mb(args, preset, v, 3) - peak_mb(args, preset, v, 0) for v in (False, True)}
         infer = {}
         one = {k: v[:1] for k, v in batch.items()}
         for v, p in pols.items():

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from biroad._progress import progress_bar
 from biroad.data.seeds import TRAIN, VAL, seed_range
 from biroad.data.store import DemoStore, StoreError, StoreSettings, store_path
 from biroad.roles import ROLE_CONFIGS
@@ -173,14 +174,11 @@ def _collect_split(
 
     bar = None
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
+        bar = progress_bar(
             total=len(slots) + sum(done.values()),
             initial=sum(done.values()),
             desc=f"collect {split}",
             unit="ep",
-            dynamic_ncols=True,
         )
     new = new_fail = 0
     lookahead = 0  # slots[lookahead:] have no seed scheduled yet

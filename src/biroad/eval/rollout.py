@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from biroad._progress import progress_bar
 from biroad.eval.results import Results
 from biroad.roles import ROLE_CONFIGS
 
@@ -236,9 +237,7 @@ def evaluate(cfg: EvalConfig) -> Results:
                 jobs.append((task, rc, seed, cfg.max_steps, video, cfg.video_camera))
     bar = None
     if cfg.progress and jobs:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(jobs) + len(done), initial=len(done), desc=f"eval {method}", unit="ep", dynamic_ncols=True)
+        bar = progress_bar(total=len(jobs) + len(done), initial=len(done), desc=f"eval {method}", unit="ep")
     if jobs:
         if cfg.workers > 1:
             with ProcessPoolExecutor(

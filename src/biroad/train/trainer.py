@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from biroad._progress import progress_bar
 from biroad.data import KeyposeDataset, open_dataset
 from biroad.policies.base import Policy, config_to_dict, get_policy
 from biroad.train.checkpoint import (
@@ -371,9 +372,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
 
         writer = SummaryWriter(str(run_dir / "tb"), purge_step=step if resume else None)
         if cfg.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=cfg.steps, initial=step, desc=f"train {method}", unit="it", dynamic_ncols=True)
+            bar = progress_bar(total=cfg.steps, initial=step, desc=f"train {method}", unit="it")
     metrics_file = run_dir / "metrics.jsonl"
     t_start = time.perf_counter()
 
