@@ -7,6 +7,17 @@ import tempfile
 from pathlib import Path
 
 
+def default_mode(*, directory: bool = False) -> int:
+    """The permissions a plain ``open`` or ``mkdir`` would give under the current umask.
+
+    ``tempfile.mkstemp`` and ``mkdtemp`` create private (0600 / 0700) entries; files renamed into place
+    from them get these modes instead, so results and checkpoints stay readable as users expect.
+    """
+    mask = os.umask(0)
+    os.umask(mask)
+    return (0o777 if directory else 0o666) & ~mask
+
+
 def atomic_write_text(path: str | os.PathLike[str], text: str, *, overwrite: bool = True) -> Path:
     """Write ``text`` to ``path`` through a temporary file in the same folder and a rename.
 
@@ -18,6 +29,7 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, *, overwrite: boo
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp, default_mode())
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+import stat
 import subprocess
 import sys
 
@@ -12,6 +13,7 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
+from biroad._io import default_mode
 from biroad.data import store_path
 from biroad.train import CheckpointError, TrainConfig, load_policy, train
 from biroad.train.checkpoint import resolve_checkpoint
@@ -64,6 +66,9 @@ def test_run_folder_layout_metrics_and_best(tiny_store, tmp_path):
     assert list((run / "tb").iterdir())  # tensorboard events
     config = json.loads((run / "config.json").read_text())
     assert config["method"] == "3DFA + BiRoAD" and config["dataset"]["episodes"] == 5
+    ckpt = run / best["path"]  # readable like any folder the user makes, not private like a temporary one
+    assert stat.S_IMODE(ckpt.stat().st_mode) == default_mode(directory=True)
+    assert stat.S_IMODE((run / "best.json").stat().st_mode) == default_mode()
 
 
 def test_never_overwrites_and_refuses_other_settings(tiny_store, tmp_path):

@@ -26,7 +26,7 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
-from biroad._io import atomic_write_text
+from biroad._io import atomic_write_text, default_mode
 from biroad.policies.base import Policy, config_from_dict, config_to_dict, get_policy
 
 POLICY_FILE, WEIGHTS, EMA_WEIGHTS, STATE, META = (
@@ -63,6 +63,7 @@ def save_checkpoint(
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
     try:
+        os.chmod(tmp, default_mode(directory=True))
         (tmp / POLICY_FILE).write_text(
             json.dumps({"policy": policy.name, "config": config_to_dict(policy.config)}, indent=1)
         )
