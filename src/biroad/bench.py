@@ -63,7 +63,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "quick": Experiment(
         name="quick",
         description="two families, a small pool, flow actor vs + BiRoAD trained briefly, evaluated at the "
-        "95:5 ratio (19:1 episodes) on a few episodes per configuration; about 10 minutes on 2 cores",
+        "95:5 ratio (19:1 episodes) on a few episodes per configuration; about 6 minutes on 2 cores",
         methods=(FLOW, FLOW_BIROAD),
         compositions=("19_1",),
         tasks=("handover", "pick_up_plate"),
