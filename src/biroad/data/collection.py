@@ -209,7 +209,7 @@ def _collect_split(
                         f"episodes (last: seed {seed}, {payload}); fix the task before collecting"
                     )
                 if bar is not None:
-                    bar.set_postfix(failures=sum(fails.values()))
+                    bar.set_postfix(failures=sum(fails.values()), refresh=False)
             if bar is not None:
                 bar.update(1)
     finally:

@@ -471,7 +471,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
                 log(means)
                 running = {}
                 if bar is not None:
-                    bar.set_postfix(loss=f"{means['train/loss']:.3f}")
+                    bar.set_postfix(loss=f"{means['train/loss']:.3f}", refresh=False)
             extra: dict[str, float] = {}
             if val_set is not None and (step % cfg.val_every == 0 or step == cfg.steps) and rank == 0:
                 extra = offline_metrics(
