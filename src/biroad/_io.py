@@ -13,8 +13,15 @@ def default_mode(*, directory: bool = False) -> int:
     ``tempfile.mkstemp`` and ``mkdtemp`` create private (0600 / 0700) entries; files renamed into place
     from them get these modes instead, so results and checkpoints stay readable as users expect.
     """
-    mask = os.umask(0)
-    os.umask(mask)
+    mask = None
+    try:  # Linux: read it without changing it (setting it briefly would race other threads' file creation)
+        with open("/proc/self/status") as f:
+            mask = next((int(line.split()[1], 8) for line in f if line.startswith("Umask:")), None)
+    except OSError:
+        pass
+    if mask is None:
+        mask = os.umask(0o022)
+        os.umask(mask)
     return (0o777 if directory else 0o666) & ~mask
 
 
