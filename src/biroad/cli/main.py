@@ -149,6 +149,25 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _keypose_errors(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from biroad._io import atomic_write_text
+    from biroad.eval.offline import keypose_error_table, keypose_errors
+    from biroad.train.checkpoint import load_policy
+
+    out = Path(args.out) if args.out else None
+    if out is not None and out.exists() and not args.overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite to replace it, or choose another --out")
+    rows = keypose_errors(load_policy(args.checkpoint), args.data, tasks=args.tasks, seed=args.seed)
+    print(keypose_error_table(rows))
+    if out is not None:
+        atomic_write_text(out, json.dumps([r.to_dict() for r in rows], indent=1) + "\n")
+        print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from biroad.bench import EXPERIMENTS, run_experiment
 
@@ -281,6 +300,21 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--videos", type=int, default=0, help="film the first N episodes per task and configuration")
     ev.add_argument("--no-progress", action="store_true")
     ev.set_defaults(func=_eval)
+
+    ke = sub.add_parser(
+        "keypose-errors",
+        help="offline errors of a checkpoint on a store, per task, configuration and keypose index",
+        description="Predict every row of a demonstration store (e.g. DIR/val.zarr) and print the errors per "
+        "keypose index: a keypose the policy cannot read from the scene stands out from those that follow "
+        "from the previous pose.",
+    )
+    ke.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
+    ke.add_argument("--data", required=True, help="demonstration store, e.g. DIR/val.zarr")
+    ke.add_argument("--tasks", nargs="+", default=None, help="default: every task in the store")
+    ke.add_argument("--seed", type=int, default=0, help="seed of the flow's noise")
+    ke.add_argument("--out", default=None, help="also write the rows as JSON here")
+    ke.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    ke.set_defaults(func=_keypose_errors)
 
     from biroad.bench import EXPERIMENTS
 

@@ -1,0 +1,126 @@
+"""Offline keypose errors of a policy on a demonstration store, per task, configuration and keypose index.
+
+The training loop's validation metric averages over every arm and every keypose, which hides where a
+policy goes wrong: an idle arm's keypose and one that follows from the previous pose are easy, the first
+approach of an arm (which has to be read from the scene) is not. ``keypose_errors`` splits the errors by
+the keypose's index in its episode so such a keypose stands out::
+
+    rows = keypose_errors(load_policy("runs/x"), "data/val.zarr")
+    print(keypose_error_table(rows))
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from biroad.roles import ROLE_CONFIGS
+
+__all__ = ["KeyposeErrors", "keypose_error_table", "keypose_errors"]
+
+
+@dataclass(frozen=True)
+class KeyposeErrors:
+    """The errors of one keypose index of one task and configuration, over the store's episodes."""
+
+    task: str
+    role_config: str  # "base" | "reversed"
+    keypose: int  # index of the keypose in its episode (0: chosen from the first observation)
+    count: int  # episodes that have this keypose
+    median_pos_cm: float  # median over episodes of the worse arm's position error
+    within_2cm: float  # fraction with both arms within 2 cm and the right gripper state
+    median_rot_deg: float  # median over episodes of the worse arm's rotation error
+    gripper_acc: float  # fraction with both grippers right
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def keypose_errors(
+    policy: Any,
+    store: str | Path | Any,
+    *,
+    tasks: list[str] | None = None,
+    batch_size: int = 64,
+    seed: int = 0,
+    device: str = "cpu",
+) -> list[KeyposeErrors]:
+    """Predict every row of ``store`` (a path or an open store) with ``policy``; errors per keypose index.
+
+    Every episode of the store counts (for the given tasks, default all). The flow's noise comes from a
+    generator seeded with ``seed``, so the same policy and store give the same rows.
+    """
+    import torch
+
+    from biroad.data import KeyposeDataset, open_dataset
+    from biroad.train.trainer import _collate, _to_device
+
+    st = store if hasattr(store, "episodes") else open_dataset(store)
+    tasks = list(tasks) if tasks is not None else list(st.tasks)
+    missing = [t for t in tasks if t not in st.tasks]
+    if missing:
+        raise ValueError(f"tasks {missing} are not in {st.path} (it holds {list(st.tasks)})")
+    counts = [min(len(st.episodes(t, c)) for t in tasks) for c in (0, 1)]
+    if min(counts) == 0:
+        raise ValueError(f"{st.path} has no episodes of some task and configuration among {tasks}")
+    instr_of_task = dict(st.attrs.get("instructions", {}))
+    instructions = [instr_of_task.get(t, "") for t in st.tasks]
+    data = KeyposeDataset(st, composition=f"{counts[0]}_{counts[1]}", tasks=tasks, validate=False)
+    loader = torch.utils.data.DataLoader(data, batch_size=batch_size, shuffle=False, collate_fn=_collate)
+    dev = torch.device(device)
+    gen = torch.Generator(device=dev).manual_seed(seed)
+    was_training = policy.training
+    policy.eval()
+    groups: dict[tuple[int, int, int], list[tuple[float, float, bool, bool]]] = defaultdict(list)
+    try:
+        with torch.no_grad():
+            for batch in loader:
+                b = _to_device(batch, dev, instructions)
+                pred = policy.predict(b, generator=gen).float().cpu()
+                gt = b["action"][:, -1].float().cpu()
+                pos = (pred[..., :3] - gt[..., :3]).norm(dim=-1)  # (B, 2)
+                dot = (pred[..., 3:7] * gt[..., 3:7]).sum(-1).abs().clamp(max=1.0)
+                rot = (2 * torch.acos(dot)).rad2deg()
+                grip = ((pred[..., 7] > 0.5) == (gt[..., 7] > 0.5)).all(-1)
+                ok = (pos < 0.02).all(-1) & grip
+                for i in range(len(pos)):
+                    key = (int(batch["task_id"][i]), int(batch["role_config"][i]), int(batch["step"][i]))
+                    groups[key].append((float(pos[i].max()), float(rot[i].max()), bool(ok[i]), bool(grip[i])))
+    finally:
+        policy.train(was_training)
+    rows = []
+    for (task_id, rc, k), vals in sorted(groups.items()):
+        arr = np.asarray(vals, dtype=np.float64)
+        rows.append(
+            KeyposeErrors(
+                task=st.tasks[task_id],
+                role_config=ROLE_CONFIGS[rc],
+                keypose=k,
+                count=len(vals),
+                median_pos_cm=float(np.median(arr[:, 0]) * 100),
+                within_2cm=float(arr[:, 2].mean()),
+                median_rot_deg=float(np.median(arr[:, 1])),
+                gripper_acc=float(arr[:, 3].mean()),
+            )
+        )
+    return rows
+
+
+def keypose_error_table(rows: list[KeyposeErrors]) -> str:
+    """A Markdown table: one line per task and configuration, one ``cm (within 2 cm)`` cell per keypose."""
+    by_key: dict[tuple[str, str], dict[int, KeyposeErrors]] = defaultdict(dict)
+    for r in rows:
+        by_key[(r.task, r.role_config)][r.keypose] = r
+    width = max((r.keypose for r in rows), default=-1) + 1
+    head = "| task | config | " + " | ".join(f"k{k}" for k in range(width)) + " |"
+    lines = [head, "|---|---|" + "---|" * width]
+    for (task, rc), ks in by_key.items():
+        cells = [f"{ks[k].median_pos_cm:.1f} ({ks[k].within_2cm:.2f})" if k in ks else "" for k in range(width)]
+        lines.append(f"| {task} | {rc} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("cells: median worse-arm position error, cm (fraction: both arms within 2 cm, right gripper)")
+    return "\n".join(lines)

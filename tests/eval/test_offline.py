@@ -1,0 +1,77 @@
+"""Offline keypose errors: per task, configuration and keypose index."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from biroad.cli.main import main
+from biroad.data import open_dataset, store_path
+from biroad.eval.offline import keypose_error_table, keypose_errors
+from biroad.train import TrainConfig, train
+
+
+class _Oracle(nn.Module):
+    """Predicts the demonstrated keypose, the left arm's position shifted by ``shift`` (m) at keypose ``at``."""
+
+    def __init__(self, shift: float, at: int) -> None:
+        super().__init__()
+        self.shift, self.at = shift, at
+
+    def predict(self, batch, generator=None):
+        out = batch["action"][:, -1].clone().float()
+        out[batch["step"] == self.at, 0, 0] += self.shift
+        return out
+
+
+def test_errors_are_split_by_keypose_index(tiny_store):
+    val = open_dataset(store_path(tiny_store, "val"))
+    rows = keypose_errors(_Oracle(0.05, at=1), val)
+    lengths = {int(e[4]) for e in val.episodes()}
+    assert len(lengths) == 1
+    (k,) = lengths
+    # one row per configuration and keypose index, each counting the store's one episode
+    assert [(r.role_config, r.keypose) for r in rows] == [(c, i) for c in ("base", "reversed") for i in range(k)]
+    assert all(r.count == 1 and r.task == "handover" for r in rows)
+    for r in rows:
+        if r.keypose == 1:
+            assert r.median_pos_cm == pytest.approx(5.0, abs=1e-3) and r.within_2cm == 0.0
+        else:
+            assert r.median_pos_cm == pytest.approx(0.0, abs=1e-3) and r.within_2cm == 1.0
+        assert r.gripper_acc == 1.0 and r.median_rot_deg < 0.1
+    table = keypose_error_table(rows)
+    assert "| handover | base | 0.0 (1.00) | 5.0 (0.00) |" in table
+
+
+def test_errors_of_a_trained_checkpoint_are_deterministic_and_cli_writes_json(tiny_store, tmp_path, capsys):
+    run = train(
+        TrainConfig(
+            data=str(store_path(tiny_store, "train")),
+            out=str(tmp_path / "run"),
+            preset="debug",
+            composition="3_3",
+            steps=2,
+            batch_size=4,
+            progress=False,
+        )
+    )
+    from biroad.train.checkpoint import load_policy
+
+    val = store_path(tiny_store, "val")
+    a = keypose_errors(load_policy(run), val, seed=3)
+    b = keypose_errors(load_policy(run), val, seed=3)
+    assert a == b and all(np.isfinite(r.median_pos_cm) for r in a)
+    out = tmp_path / "errors.json"
+    assert main(["keypose-errors", str(run), "--data", str(val), "--seed", "3", "--out", str(out)]) == 0
+    assert "| handover | base |" in capsys.readouterr().out
+    assert json.loads(out.read_text()) == [r.to_dict() for r in a]
+    # an existing file is never replaced silently
+    assert main(["keypose-errors", str(run), "--data", str(val), "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert main(["keypose-errors", str(run), "--data", str(val), "--tasks", "no_such_task"]) == 2
+    assert "no_such_task" in capsys.readouterr().err
+    assert torch.is_grad_enabled()
