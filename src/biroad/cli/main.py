@@ -163,7 +163,7 @@ def _keypose_errors(args: argparse.Namespace) -> int:
     rows = keypose_errors(load_policy(args.checkpoint), args.data, tasks=args.tasks, seed=args.seed)
     print(keypose_error_table(rows))
     if out is not None:
-        atomic_write_text(out, json.dumps([r.to_dict() for r in rows], indent=1) + "\n")
+        atomic_write_text(out, json.dumps([r.to_dict() for r in rows], indent=1) + "\n", overwrite=args.overwrite)
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

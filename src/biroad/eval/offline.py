@@ -47,31 +47,28 @@ def keypose_errors(
     tasks: list[str] | None = None,
     batch_size: int = 64,
     seed: int = 0,
-    device: str = "cpu",
 ) -> list[KeyposeErrors]:
     """Predict every row of ``store`` (a path or an open store) with ``policy``; errors per keypose index.
 
     Every episode of the store counts (for the given tasks, default all). The flow's noise comes from a
-    generator seeded with ``seed``, so the same policy and store give the same rows.
+    generator seeded with ``seed``, so the same policy and store give the same rows. Batches go to the
+    device of the policy's parameters.
     """
     import torch
 
-    from biroad.data import KeyposeDataset, open_dataset
-    from biroad.train.trainer import _collate, _to_device
+    from biroad.data import open_dataset
+    from biroad.train.trainer import _collate, _to_device, action_errors, instructions_by_task_id, whole_store_dataset
 
     st = store if hasattr(store, "episodes") else open_dataset(store)
     tasks = list(tasks) if tasks is not None else list(st.tasks)
     missing = [t for t in tasks if t not in st.tasks]
     if missing:
         raise ValueError(f"tasks {missing} are not in {st.path} (it holds {list(st.tasks)})")
-    counts = [min(len(st.episodes(t, c)) for t in tasks) for c in (0, 1)]
-    if min(counts) == 0:
-        raise ValueError(f"{st.path} has no episodes of some task and configuration among {tasks}")
-    instr_of_task = dict(st.attrs.get("instructions", {}))
-    instructions = [instr_of_task.get(t, "") for t in st.tasks]
-    data = KeyposeDataset(st, composition=f"{counts[0]}_{counts[1]}", tasks=tasks, validate=False)
+    data = whole_store_dataset(st, tasks)
+    instructions = instructions_by_task_id(data)
     loader = torch.utils.data.DataLoader(data, batch_size=batch_size, shuffle=False, collate_fn=_collate)
-    dev = torch.device(device)
+    first = next(iter(policy.parameters()), None)
+    dev = first.device if first is not None else torch.device("cpu")
     gen = torch.Generator(device=dev).manual_seed(seed)
     was_training = policy.training
     policy.eval()
@@ -80,12 +77,8 @@ def keypose_errors(
         with torch.no_grad():
             for batch in loader:
                 b = _to_device(batch, dev, instructions)
-                pred = policy.predict(b, generator=gen).float().cpu()
-                gt = b["action"][:, -1].float().cpu()
-                pos = (pred[..., :3] - gt[..., :3]).norm(dim=-1)  # (B, 2)
-                dot = (pred[..., 3:7] * gt[..., 3:7]).sum(-1).abs().clamp(max=1.0)
-                rot = (2 * torch.acos(dot)).rad2deg()
-                grip = ((pred[..., 7] > 0.5) == (gt[..., 7] > 0.5)).all(-1)
+                pos, rot, grip = (x.cpu() for x in action_errors(policy.predict(b, generator=gen), b["action"][:, -1]))
+                grip = grip.all(-1)
                 ok = (pos < 0.02).all(-1) & grip
                 for i in range(len(pos)):
                     key = (int(batch["task_id"][i]), int(batch["role_config"][i]), int(batch["step"][i]))

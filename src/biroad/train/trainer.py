@@ -175,6 +175,29 @@ def normalizer_stats(dataset: KeyposeDataset) -> dict[str, torch.Tensor]:
 # -- validation ------------------------------------------------------------------------------------
 
 
+def whole_store_dataset(store: Any, tasks: list[str]) -> KeyposeDataset:
+    """Every episode ``store`` holds for ``tasks`` (the smallest per-task pool sets the count per configuration)."""
+    counts = [min(len(store.episodes(t, c)) for t in tasks) for c in (0, 1)]
+    if min(counts) == 0:
+        raise ValueError(f"{store.path} has no episodes of some task and configuration among {tasks}")
+    return KeyposeDataset(store, composition=f"{counts[0]}_{counts[1]}", tasks=tasks, validate=False)
+
+
+def instructions_by_task_id(dataset: KeyposeDataset) -> list[str]:
+    """The instruction of each of the store's tasks, indexed by ``task_id``."""
+    of_task = dataset.instructions()
+    return [of_task[t] for t in dataset.store.tasks]
+
+
+def action_errors(pred: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Keyposes ``(B, 2, 8)`` against the demonstrated ones: position error (m), rotation error (degrees)
+    and whether the gripper state is right, each ``(B, 2)``."""
+    pred, gt = pred.float(), gt.float()
+    pos = (pred[..., :3] - gt[..., :3]).norm(dim=-1)
+    dot = (pred[..., 3:7] * gt[..., 3:7]).sum(-1).abs().clamp(max=1.0)
+    return pos, (2 * torch.acos(dot)).rad2deg(), (pred[..., 7] > 0.5) == (gt[..., 7] > 0.5)
+
+
 @torch.no_grad()
 def offline_metrics(
     policy: Policy,
@@ -196,14 +219,11 @@ def offline_metrics(
         b["generator"] = gen
         loss, _ = policy.compute_loss(b)
         losses.append(float(loss) * len(b["task_id"]))
-        pred = policy.predict(b, generator=gen)  # (B, 2, 8)
-        gt = b["action"][:, -1].float()
-        d = (pred[..., :3] - gt[..., :3]).norm(dim=-1)  # (B, 2)
+        d, rot, grip = action_errors(policy.predict(b, generator=gen), b["action"][:, -1])
         hits += float((d < 0.01).float().sum())
         pos_err += float(d.sum())
-        dot = (pred[..., 3:7] * gt[..., 3:7]).sum(-1).abs().clamp(max=1.0)
-        rot_err += float((2 * torch.acos(dot)).rad2deg().sum())
-        grip_ok += float(((pred[..., 7] > 0.5) == (gt[..., 7] > 0.5)).float().sum())
+        rot_err += float(rot.sum())
+        grip_ok += float(grip.float().sum())
         n += d.numel()
     policy.train(was_training)
     rows = n // 2
@@ -302,16 +322,13 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
         seed=cfg.seed,
         validate=False,
     )
-    instr_of_task = dataset.instructions()
-    instructions = [instr_of_task[t] for t in store.tasks]  # indexed by task_id
+    instructions = instructions_by_task_id(dataset)
     val_set = None
     if cfg.val is not None:
         vstore = open_dataset(cfg.val, check_values=rank == 0)
         if tuple(vstore.tasks) != tuple(store.tasks):
             raise ValueError(f"the validation store holds tasks {vstore.tasks}, the training store {store.tasks}")
-        # every validation episode the store holds for these tasks (the smallest pool sets the count)
-        nb, nr = (min(len(vstore.episodes(t, c)) for t in tasks) for c in (0, 1))
-        val_set = KeyposeDataset(vstore, composition=f"{nb}_{nr}", tasks=tasks, validate=False)
+        val_set = whole_store_dataset(vstore, tasks)
 
     torch.manual_seed(cfg.seed + rank)
     policy = build_policy(cfg, dataset).to(device)
@@ -506,4 +523,12 @@ def _gather(t: torch.Tensor, world: int) -> torch.Tensor:
     return torch.stack(out)
 
 
-__all__ += ["CheckpointError", "EpochBatchSampler", "build_policy", "normalizer_stats"]
+__all__ += [
+    "CheckpointError",
+    "EpochBatchSampler",
+    "action_errors",
+    "build_policy",
+    "instructions_by_task_id",
+    "normalizer_stats",
+    "whole_store_dataset",
+]
