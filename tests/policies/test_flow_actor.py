@@ -126,6 +126,30 @@ def test_stage_outputs_change_with_biroad_in_direct_mode():
     assert not torch.allclose(a, policy.head(x, t, enc))
 
 
+def test_position_anchor_points_at_what_the_policy_sees():
+    torch.manual_seed(0)
+    policy = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS, position_anchor=True))
+    batch = synthetic_batch(policy)
+    loss, _ = policy.compute_loss(batch)
+    loss.backward()
+    assert torch.isfinite(loss) and policy.anchor_q.weight.grad.abs().sum() > 0
+    # with no offset and no preference (uniform attention), the position is the mean of the candidate points,
+    # exactly: the last Euler step lands on the predicted clean position
+    policy.eval()
+    with torch.no_grad():
+        policy.pos_out[-1].weight.zero_()
+        policy.pos_out[-1].bias.zero_()
+        policy.anchor_q.weight.zero_()
+        policy.anchor_q.bias.zero_()
+    enc = policy.encode(batch)
+    assert enc["anchors"].shape[1] == enc["scene"].shape[1] + 2 * policy.config.nhist
+    mean = enc["anchors_xyz"].mean(1)  # (B, 3)
+    out = policy.predict(batch, generator=torch.Generator().manual_seed(3))
+    torch.testing.assert_close(out[..., :3], mean[:, None].expand(-1, 2, -1), atol=1e-5, rtol=1e-5)
+    plain = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS))
+    assert "anchors" not in plain.encode(batch)
+
+
 def test_bad_configs_and_inputs_are_refused():
     with pytest.raises(ValueError, match="biroad_placement"):
         make_policy("flow_actor", "debug", biroad="biroad", biroad_placement="everywhere")

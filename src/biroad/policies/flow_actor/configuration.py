@@ -47,6 +47,9 @@ class FlowActorConfig:
     num_scene_samples: int = 128  # scene tokens kept for self-attention (farthest-point sampling)
     scene_abs_pos: bool = True  # add an embedding of each scene token's absolute xyz to its features
     workspace_margin: float = 0.1  # m beyond the training data's bounds where positions are clamped
+    # position by pointing (not in 3DFA): the position branch attends over the scene and proprio tokens, and
+    # the clean position is the attention-weighted mean of their xyz plus a learned offset (see modeling)
+    position_anchor: bool = False
 
     # flow matching
     flow_steps: int = 5  # Euler steps at inference (3DFA: 5)
@@ -98,7 +101,8 @@ def _preset(base: dict[str, Any]):
 
 
 # Named presets. ``paper`` is 3DFA's PerAct2 setting (train with lr 1e-4, global batch 256, 500k steps);
-# ``cpu`` is sized to train on a 2-core machine in tens of minutes; ``debug`` is for tests.
+# ``cpu`` is sized to train on a 2-core machine in tens of minutes (and points at positions, which 3DFA does
+# not: see ``position_anchor``); ``debug`` is for tests.
 PRESETS = {
     "debug": _preset(
         {
@@ -123,6 +127,8 @@ PRESETS = {
             "num_head_layers": 1,
             "num_scene_samples": 48,
             "dropout": 0.0,
+            # at 6,000 steps on 8 families it lifts the mean success from 6% to 22% (README)
+            "position_anchor": True,
         }
     ),
     "paper": _preset({}),

@@ -12,6 +12,7 @@ Gkanatsios et al., "3D FlowMatch Actor" (2025); BiRoAD paper §4.3. Architecture
       scene cross-attention (3D rotary, adaLN by time + proprio)        [BiRoAD pre_self_attn]
       self-attention over [trajectory || FPS-sampled scene tokens]      [BiRoAD post_self_attn]
       position branch: self-attention -> trajectory tokens [BiRoAD position_head] -> MLP -> 3 (+ gripper)
+        (with ``position_anchor``: the 3 are an offset from a point the tokens attend to, see _anchored_velocity)
       rotation branch: self-attention -> trajectory tokens [BiRoAD rotation_head] -> MLP -> 6
 
 Rectified flow: x_t = t x_1 + (1 - t) x_0 with x_0 ~ N(0, I), t ~ logit-normal; the head predicts the
@@ -149,6 +150,9 @@ class FlowActor(Policy):
         self.pos_out = nn.Sequential(nn.Linear(c, c), nn.GELU(), nn.Linear(c, 3))
         self.rot_out = nn.Sequential(nn.Linear(c, c), nn.GELU(), nn.Linear(c, 6))
         self.grip_out = nn.Sequential(nn.Linear(c, c), nn.GELU(), nn.Linear(c, 1))
+        if cfg.position_anchor:
+            self.anchor_q, self.anchor_k = nn.Linear(c, c), nn.Linear(c, c)
+            self.anchor_norm = nn.LayerNorm(c)
 
         # BiRoAD on the paired trajectory features (one module shared by all stages, or one each)
         self.biroad = nn.ModuleDict()
@@ -223,7 +227,7 @@ class FlowActor(Policy):
         cond = self.proprio_out(tok.flatten(1))
         fps = farthest_point_sampling(scene_xyz.detach(), self.config.num_scene_samples)  # (B, M)
         gather = fps[..., None]
-        return {
+        enc = {
             "scene": scene,
             "scene_xyz": scene_xyz,
             "fps": torch.gather(scene, 1, gather.expand(-1, -1, scene.shape[-1])),
@@ -232,6 +236,10 @@ class FlowActor(Policy):
             "lang_pad": pad,
             "proprio_cond": cond,
         }
+        if self.config.position_anchor:  # candidate anchors of the position: every scene and proprio token
+            enc["anchors"] = torch.cat([scene, tok], dim=1)
+            enc["anchors_xyz"] = torch.cat([scene_xyz, tok_xyz], dim=1)
+        return enc
 
     # -- the head (once per denoising step) ------------------------------------------------------
 
@@ -270,7 +278,29 @@ class FlowActor(Policy):
         for layer in self.pos_layers:
             pos = layer(pos, pos=seq_xyz, cond=cond)
         pos = self.pos_proj(self._biroad("position_head", pos[:, :2]))
-        return torch.cat([self.pos_out(pos), self.rot_out(rot), self.grip_out(pos)], dim=-1)
+        velocity = self.pos_out(pos)
+        if self.config.position_anchor:
+            velocity = self._anchored_velocity(pos, velocity, noisy[..., POS], t, enc)
+        return torch.cat([velocity, self.rot_out(rot), self.grip_out(pos)], dim=-1)
+
+    def _anchored_velocity(
+        self,
+        pos: torch.Tensor,
+        offset: torch.Tensor,
+        noisy_pos: torch.Tensor,
+        t: torch.Tensor,
+        enc: Mapping[str, torch.Tensor],
+    ) -> torch.Tensor:
+        """Position by pointing: ``x1 = sum_i w_i xyz_i + offset``, with ``w`` the position tokens' attention over
+        the scene and proprio tokens; returned as the flow velocity ``(x1 - x_t) / (1 - t)`` (``1 - t`` floored
+        at 0.05), all in normalised coordinates. Regressing a point from features is what a small model learns
+        slowly; choosing one it sees, then a short offset, is what a grasp or an approach needs.
+        """
+        keys = self.anchor_k(self.anchor_norm(enc["anchors"]))  # (B, S, C)
+        logits = self.anchor_q(pos) @ keys.transpose(1, 2) / math.sqrt(pos.shape[-1])  # (B, 2, S)
+        anchor = logits.softmax(-1) @ self._norm(enc["anchors_xyz"])  # (B, 2, 3)
+        x1 = anchor + offset
+        return (x1 - noisy_pos) / (1 - t).clamp(min=0.05)[:, None, None]
 
     # -- the contract ------------------------------------------------------------------------------
 
