@@ -142,12 +142,12 @@ def test_position_anchor_points_at_what_the_policy_sees():
         policy.anchor_q.weight.zero_()
         policy.anchor_q.bias.zero_()
     enc = policy.encode(batch)
-    assert enc["anchors"].shape[1] == enc["scene"].shape[1] + 2 * policy.config.nhist
-    mean = enc["anchors_xyz"].mean(1)  # (B, 3)
+    assert enc["anchor_keys"].shape[1] == enc["scene"].shape[1] + 2 * policy.config.nhist
+    mean = policy._unnorm(enc["anchor_xyz"].mean(1))  # (B, 3), metres
     out = policy.predict(batch, generator=torch.Generator().manual_seed(3))
     torch.testing.assert_close(out[..., :3], mean[:, None].expand(-1, 2, -1), atol=1e-5, rtol=1e-5)
     plain = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS))
-    assert "anchors" not in plain.encode(batch)
+    assert "anchor_keys" not in plain.encode(batch)
 
 
 def test_bad_configs_and_inputs_are_refused():

@@ -237,8 +237,8 @@ class FlowActor(Policy):
             "proprio_cond": cond,
         }
         if self.config.position_anchor:  # candidate anchors of the position: every scene and proprio token
-            enc["anchors"] = torch.cat([scene, tok], dim=1)
-            enc["anchors_xyz"] = torch.cat([scene_xyz, tok_xyz], dim=1)
+            enc["anchor_keys"] = self.anchor_k(self.anchor_norm(torch.cat([scene, tok], dim=1)))  # (B, S, C)
+            enc["anchor_xyz"] = self._norm(torch.cat([scene_xyz, tok_xyz], dim=1))  # (B, S, 3), normalised
         return enc
 
     # -- the head (once per denoising step) ------------------------------------------------------
@@ -296,9 +296,8 @@ class FlowActor(Policy):
         at 0.05), all in normalised coordinates. Regressing a point from features is what a small model learns
         slowly; choosing one it sees, then a short offset, is what a grasp or an approach needs.
         """
-        keys = self.anchor_k(self.anchor_norm(enc["anchors"]))  # (B, S, C)
-        logits = self.anchor_q(pos) @ keys.transpose(1, 2) / math.sqrt(pos.shape[-1])  # (B, 2, S)
-        anchor = logits.softmax(-1) @ self._norm(enc["anchors_xyz"])  # (B, 2, 3)
+        logits = self.anchor_q(pos) @ enc["anchor_keys"].transpose(1, 2) / math.sqrt(pos.shape[-1])  # (B, 2, S)
+        anchor = logits.softmax(-1) @ enc["anchor_xyz"]  # (B, 2, 3); keys and points are encoded once
         x1 = anchor + offset
         return (x1 - noisy_pos) / (1 - t).clamp(min=0.05)[:, None, None]
 
