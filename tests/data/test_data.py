@@ -203,6 +203,10 @@ def test_expert_failures_are_skipped_counted_and_recorded(tmp_path, monkeypatch)
 def test_collect_refuses_other_settings_and_bad_arguments(pool, tmp_path):
     with pytest.raises(StoreError, match="image_size: store has 32, asked for 48"):
         collect(tiny_config(pool, image_size=48), progress=False)
+    with pytest.raises(StoreError, match="perturb: store has 0.0, asked for 0.01"):
+        collect(tiny_config(pool, perturb=0.01), progress=False)  # clean and recovery data never mix
+    with pytest.raises(ValueError, match="perturb .* must be >= 0"):
+        tiny_config(tmp_path, perturb=-0.01)
     with pytest.raises(ValueError, match="eval"):
         collect(tiny_config(tmp_path, splits=("eval",)), progress=False)
     (tmp_path / "other" / "train.zarr").mkdir(parents=True)
@@ -210,6 +214,36 @@ def test_collect_refuses_other_settings_and_bad_arguments(pool, tmp_path):
     with pytest.raises(StoreError, match="not a biroad store"):
         collect(tiny_config(tmp_path / "other", splits=("train",)), progress=False)
     assert (tmp_path / "other" / "train.zarr" / "notes.txt").read_text() == "mine"  # untouched
+
+
+def test_recovery_demonstrations_displace_only_free_arms_and_keep_the_expert_labels(tmp_path):
+    kw = {"role_config": C.BASE, "seed": 100_000, "cameras": ("front",), "image_size": SIZE}
+    clean = sim.run_expert("put_item_in_drawer", **kw)
+    res = sim.run_expert("put_item_in_drawer", perturb=0.01, **kw)
+    again = sim.run_expert("put_item_in_drawer", perturb=0.01, **kw)
+    assert clean.success and res.success
+    np.testing.assert_array_equal(clean.executed, clean.keyposes)
+    np.testing.assert_array_equal(res.executed, again.executed)  # the noise comes from the seed
+    np.testing.assert_array_equal(res.keyposes, again.keyposes)
+    shift = res.executed - res.keyposes
+    assert np.all(shift[..., 3:] == 0)  # positions only: rotations and grippers are the expert's
+    dist = np.abs(shift[..., :3]).max(-1)
+    assert 0 < dist.max() <= 0.02 + 1e-12  # clipped at 2 sigma
+    is_open = res.keyposes[..., C.KEYPOSE_DIM - 1] > 0.5
+    was_open = np.concatenate([np.ones((1, 2), dtype=bool), is_open[:-1]])
+    moved = dist > 0
+    assert moved.any() and not (moved & ~(is_open & was_open)).any()  # never an arm that holds or grasps
+    # the arm went where it was sent, so the next observation shows it off the expert's path
+    reached = np.stack([o[C.PROPRIO][:, :3] for o in res.observations[1:]])
+    far = dist > 0.008
+    assert far.any()
+    assert np.abs(reached - res.executed[..., :3]).max(-1)[far].max() < 0.004
+    with pytest.raises(ValueError, match="perturb"):
+        sim.run_expert("handover", role_config=C.BASE, seed=100_000, perturb=-1.0)
+    # a collection perturbs the training split only; the store says so
+    collect(tiny_config(tmp_path, tasks=("handover",), train_episodes=1, perturb=0.01), progress=False)
+    assert open_dataset(store_path(tmp_path, "train")).settings.perturb == 0.01
+    assert open_dataset(store_path(tmp_path, "val")).settings.perturb == 0.0
 
 
 # -- validation ---------------------------------------------------------------------------------

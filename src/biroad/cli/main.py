@@ -61,6 +61,7 @@ def _collect(args: argparse.Namespace) -> int:
         image_size=args.image_size,
         workers=args.workers,
         splits=tuple(args.splits),
+        perturb=args.perturb,
     )
     report = collect(cfg, progress=not args.no_progress)
     for split in cfg.splits:
@@ -249,6 +250,14 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--cameras", nargs="+", default=list(DEFAULT_CAMERAS), choices=CAMERAS, help="cameras")
     col.add_argument("--image-size", type=int, default=128, help="image side in pixels (default 128)")
     col.add_argument("--splits", nargs="+", default=["train", "val"], choices=("train", "val"))
+    col.add_argument(
+        "--perturb",
+        type=float,
+        default=0.0,
+        metavar="METRES",
+        help="recovery demonstrations (DART): send free arms to their keyposes displaced by this much noise "
+        "(std per axis, m; e.g. 0.015), label with the expert's keyposes; training split only (default 0: clean)",
+    )
     col.add_argument("--no-progress", action="store_true", help="no progress bar")
     col.set_defaults(func=_collect)
 

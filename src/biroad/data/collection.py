@@ -51,10 +51,19 @@ class CollectConfig:
     image_size: int = C.DEFAULT_IMAGE_SIZE
     nhist: int = DEFAULT_NHIST
     workers: int = 1  # simulator processes (one per core)
+    perturb: float = 0.0  # m: recovery demonstrations (``biroad.sim.run_expert``), training split only
     splits: tuple[str, ...] = (TRAIN, VAL)
+
+    def __post_init__(self) -> None:
+        if not self.perturb >= 0:
+            raise ValueError(f"perturb is a noise scale in metres and must be >= 0 (e.g. 0.015), got {self.perturb}")
 
     def episodes_for(self, split: str) -> int:
         return self.train_episodes if split == TRAIN else self.val_episodes
+
+    def perturb_for(self, split: str) -> float:
+        """Validation measures the clean keyposes, so only the training split is perturbed."""
+        return self.perturb if split == TRAIN else 0.0
 
 
 @dataclass
@@ -98,7 +107,7 @@ def episode_rows(result: Any, nhist: int) -> dict[str, np.ndarray]:
 
 
 def run_episode_job(
-    task: str, role_config: str, seed: int, cameras: tuple[str, ...], image_size: int, nhist: int
+    task: str, role_config: str, seed: int, cameras: tuple[str, ...], image_size: int, nhist: int, perturb: float = 0.0
 ) -> tuple[bool, Any]:
     """``(True, rows)`` for a successful expert episode, ``(False, reason)`` otherwise."""
     from biroad.sim import make, run_expert
@@ -106,7 +115,7 @@ def run_episode_job(
     key = (task, role_config, cameras, image_size)
     if key not in _ENVS:
         _ENVS[key] = make(task, role_config=role_config, cameras=cameras, image_size=image_size, point_cloud=False)
-    result = run_expert(task, role_config=role_config, seed=seed, env=_ENVS[key])
+    result = run_expert(task, role_config=role_config, seed=seed, env=_ENVS[key], perturb=perturb)
     if not result.success:
         return False, f"{result.failure_reason}: {result.detail}" if result.detail else str(result.failure_reason)
     return True, episode_rows(result, nhist)
@@ -132,8 +141,9 @@ def _collect_split(
     cfg: CollectConfig, split: str, submit: Callable[..., Future | _Inline], progress: bool
 ) -> tuple[int, int, int]:
     target = cfg.episodes_for(split)
+    perturb = cfg.perturb_for(split)
     settings = StoreSettings(
-        split=split, tasks=cfg.tasks, cameras=cfg.cameras, image_size=cfg.image_size, nhist=cfg.nhist
+        split=split, tasks=cfg.tasks, cameras=cfg.cameras, image_size=cfg.image_size, nhist=cfg.nhist, perturb=perturb
     )
     from biroad.sim import get_task
 
@@ -169,7 +179,7 @@ def _collect_split(
         if seed >= rng.stop:
             raise RuntimeError(f"{split}: the seed range of {cfg.tasks[s[0]]}/{ROLE_CONFIGS[s[1]]} is exhausted")
         next_seed[s] = seed + 1
-        job = (cfg.tasks[s[0]], ROLE_CONFIGS[s[1]], seed, cfg.cameras, cfg.image_size, cfg.nhist)
+        job = (cfg.tasks[s[0]], ROLE_CONFIGS[s[1]], seed, cfg.cameras, cfg.image_size, cfg.nhist, perturb)
         outstanding[s].append((seed, submit(run_episode_job, *job)))
 
     bar = None

@@ -50,6 +50,7 @@ class StoreSettings:
     cameras: tuple[str, ...]
     image_size: int
     nhist: int  # proprioception history per row (3DFA: 3)
+    perturb: float = 0.0  # m: the expert's recovery perturbations (``run_expert``); 0 = clean demonstrations
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -64,6 +65,7 @@ class StoreSettings:
             cameras=tuple(d["cameras"]),
             image_size=int(d["image_size"]),
             nhist=int(d["nhist"]),
+            perturb=float(d.get("perturb", 0.0)),  # stores written before the field are clean
         )
 
     def differences(self, other: StoreSettings) -> list[str]:

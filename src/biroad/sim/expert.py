@@ -13,15 +13,18 @@ from biroad.sim.env import BimanualEnv
 
 __all__ = ["ExpertResult", "run_expert"]
 
+_PERTURB_STREAM = 0x9E77  # the perturbations' random stream, apart from the scene's
+
 
 @dataclass
 class ExpertResult:
     """What the expert did in episode ``(task, role_config, seed)``.
 
-    ``keyposes[k]`` is the world-frame action ``(2, 8)`` (rows: left, right arm) executed at step ``k``;
-    ``observations[k]`` is the observation it was chosen from, so ``(observations[k], keyposes[k])`` is
+    ``keyposes[k]`` is the world-frame action ``(2, 8)`` (rows: left, right arm) the expert chose at step
+    ``k``; ``observations[k]`` is the observation it was chosen from, so ``(observations[k], keyposes[k])`` is
     one training transition; ``observations[-1]`` is the final observation (``K + 1`` in all, when
-    cameras were given; empty otherwise).
+    cameras were given; empty otherwise). ``executed[k]`` is the action the arms were sent: the keypose
+    itself, or with ``perturb`` a keypose whose free arms' positions were displaced (see ``run_expert``).
     """
 
     task: str
@@ -34,6 +37,7 @@ class ExpertResult:
     instruction: str
     observations: list[dict[str, np.ndarray]] = field(default_factory=list)
     detail: str = ""
+    executed: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, C.KEYPOSE_DIM)))  # (K, 2, 8) float64
 
     @property
     def steps(self) -> int:
@@ -48,6 +52,7 @@ def run_expert(
     cameras: Sequence[str] = (),
     image_size: int = C.DEFAULT_IMAGE_SIZE,
     env: BimanualEnv | None = None,
+    perturb: float = 0.0,
 ) -> ExpertResult:
     """Run the scripted expert of ``task`` on episode ``(role_config, seed)``.
 
@@ -55,7 +60,15 @@ def run_expert(
         cameras: cameras to record at every keypose (none by default: fast).
         env: an environment of that task and configuration to reuse (its cameras and image size are
             used); one is built when None.
+        perturb: recovery demonstrations (DART, Laskey et al. 2017), in metres. When > 0, each *free* arm
+            (gripper open at this keypose and at the one before, so it neither holds nor takes anything)
+            is sent to its keypose displaced by noise ``N(0, perturb^2)`` per axis, clipped at
+            ``2 perturb``; the keypose recorded (the label) stays the expert's. The next observation then
+            shows the arm off its path and the keypose chosen from it leads back: what a policy whose own
+            steps land a little off needs to have seen. The noise comes from the seed (deterministic).
     """
+    if perturb < 0:
+        raise ValueError(f"perturb is a distance in metres and must be >= 0, got {perturb}")
     own = env is None
     if env is None:
         env = BimanualEnv(task, role_config=role_config, cameras=cameras, image_size=image_size)
@@ -66,6 +79,9 @@ def run_expert(
         record = bool(env.cameras)
         observations: list[dict[str, Any]] = [obs] if record else []
         keyposes: list[np.ndarray] = []
+        executed: list[np.ndarray] = []
+        noise = np.random.default_rng([seed, _PERTURB_STREAM])
+        was_open = np.ones(2, dtype=bool)  # the arms start with open grippers
         sim = env.sim
         success, failure, detail = False, None, ""
         expert = sim.task.expert(sim.view, sim.scene)
@@ -75,7 +91,16 @@ def run_expert(
                 break
             action = sim.view.to_action(by_role)
             keyposes.append(action)
-            obs, _, terminated, truncated, info = env.step(action)
+            sent = action
+            is_open = action[:, C.KEYPOSE_DIM - 1] > 0.5
+            if perturb > 0:
+                free = is_open & was_open
+                shift = np.clip(noise.normal(0.0, perturb, size=(2, 3)), -2 * perturb, 2 * perturb)
+                sent = action.copy()
+                sent[:, :3] += shift * free[:, None]
+            was_open = is_open
+            executed.append(sent)
+            obs, _, terminated, truncated, info = env.step(sent)
             if record:
                 observations.append(obs)
             success, failure, detail = info["success"], info["failure_reason"], info["failure_detail"]
@@ -95,6 +120,7 @@ def run_expert(
             instruction=sim.task.instruction,
             observations=observations,
             detail=detail,
+            executed=np.array(executed, dtype=np.float64).reshape(-1, 2, C.KEYPOSE_DIM),
         )
     finally:
         if own:
