@@ -169,6 +169,31 @@ def _keypose_errors(args: argparse.Namespace) -> int:
     return 0
 
 
+def _drift(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from biroad._io import atomic_write_text
+    from biroad.eval.drift import closed_loop_drift, drift_table
+    from biroad.train.checkpoint import load_policy
+
+    out = Path(args.out) if args.out else None
+    if out is not None and out.exists() and not args.overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite to replace it, or choose another --out")
+    policy = load_policy(args.checkpoint).eval()
+    rows = [
+        r
+        for task in args.tasks
+        for rc in args.configs
+        for r in closed_loop_drift(policy, task, rc, episodes=args.episodes, max_steps=args.max_steps)
+    ]
+    print(drift_table(rows))
+    if out is not None:
+        atomic_write_text(out, json.dumps([r.to_dict() for r in rows], indent=1) + "\n", overwrite=args.overwrite)
+        print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from biroad.bench import EXPERIMENTS, run_experiment
 
@@ -324,6 +349,22 @@ def build_parser() -> argparse.ArgumentParser:
     ke.add_argument("--out", default=None, help="also write the rows as JSON here")
     ke.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     ke.set_defaults(func=_keypose_errors)
+
+    dr = sub.add_parser(
+        "drift",
+        help="teacher-forced against closed-loop keypose errors of a checkpoint, per step of evaluation episodes",
+        description="Run evaluation episodes twice: predicting from the expert's observations (teacher-forced) "
+        "and in closed loop, and print per step how far each prediction is from the expert's keypose and how "
+        "far the arms have drifted from the expert's path.",
+    )
+    dr.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
+    dr.add_argument("--tasks", nargs="+", required=True, help="task names")
+    dr.add_argument("--configs", nargs="+", default=list(ROLE_CONFIGS), choices=ROLE_CONFIGS)
+    dr.add_argument("--episodes", type=int, default=5, help="evaluation episodes per task and configuration")
+    dr.add_argument("--max-steps", type=int, default=25)
+    dr.add_argument("--out", default=None, help="also write the per-step rows as JSON here")
+    dr.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    dr.set_defaults(func=_drift)
 
     from biroad.bench import EXPERIMENTS
 

@@ -62,6 +62,21 @@ def _init_worker(checkpoint: str) -> None:
     _WORKER["envs"] = {}
 
 
+def policy_batch(obs: dict[str, np.ndarray], history: list[np.ndarray], instruction: str, nhist: int) -> dict:
+    """A batch of one for ``policy.predict``: an environment observation, the proprio history so far
+    (oldest first; the last ``nhist`` are used) and the instruction."""
+    import torch
+
+    from biroad.sim import constants as C
+
+    batch: dict[str, Any] = {
+        k: torch.from_numpy(np.ascontiguousarray(obs[k]))[None] for k in (C.RGB, C.DEPTH, C.INTRINSICS, C.EXTRINSICS)
+    }
+    batch["proprio"] = torch.from_numpy(np.stack(history[-nhist:]))[None]
+    batch["instruction"] = [instruction]
+    return batch
+
+
 def run_episode(
     task: str, role_config: str, seed: int, max_steps: int, video: str | None, camera: str
 ) -> dict[str, Any]:
@@ -106,12 +121,7 @@ def run_episode(
         history = [obs[C.PROPRIO]] * policy.nhist
         success, failure, steps = False, None, 0
         for step in range(max_steps):
-            batch = {
-                k: torch.from_numpy(np.ascontiguousarray(obs[k]))[None]
-                for k in (C.RGB, C.DEPTH, C.INTRINSICS, C.EXTRINSICS)
-            }
-            batch["proprio"] = torch.from_numpy(np.stack(history[-policy.nhist :]))[None]
-            batch["instruction"] = [env.instruction]
+            batch = policy_batch(obs, history, env.instruction, policy.nhist)
             gen = torch.Generator().manual_seed(seed * 1000 + step)
             action = policy.predict(batch, generator=gen)[0].double().numpy()
             obs, _, terminated, truncated, info = env.step(action)

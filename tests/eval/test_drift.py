@@ -1,0 +1,72 @@
+"""Teacher-forced against closed-loop errors on evaluation episodes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from biroad.cli.main import main
+from biroad.data import eval_episodes, store_path
+from biroad.eval.drift import closed_loop_drift, drift_table
+from biroad.sim import run_expert
+from biroad.train import TrainConfig, train
+
+
+class _Replay:
+    """Replays the expert's keyposes of one episode, in the order ``closed_loop_drift`` asks (per step:
+    teacher-forced, then closed loop), every position shifted by ``shift`` (m) along x."""
+
+    cameras, image_size, nhist = ("front",), 32, 3
+
+    def __init__(self, keyposes: np.ndarray, shift: float) -> None:
+        self.keyposes, self.shift, self.calls = keyposes, shift, 0
+
+    def predict(self, batch, generator=None):
+        assert batch["rgb"].shape == (1, 1, 3, 32, 32) and batch["proprio"].shape == (1, 3, 2, 8)
+        out = torch.from_numpy(self.keyposes[self.calls // 2].copy())[None]
+        out[..., 0] += self.shift
+        self.calls += 1
+        return out
+
+
+@pytest.mark.parametrize("shift", [0.0, 0.01])
+def test_drift_separates_prediction_error_from_where_the_arms_went(shift):
+    seed = eval_episodes("pick_up_plate", "base", 1)[0]
+    expert = run_expert("pick_up_plate", role_config="base", seed=seed)
+    rows = closed_loop_drift(_Replay(expert.keyposes, shift), "pick_up_plate", "base", episodes=1)
+    assert [r.step for r in rows] == list(range(len(rows))) and rows[0].seed == seed
+    for r in rows:
+        assert r.teacher_forced_cm == pytest.approx((100 * shift, 100 * shift), abs=1e-6)
+        assert r.closed_loop_cm == pytest.approx((100 * shift, 100 * shift), abs=1e-6)
+    assert rows[0].arm_drift_cm == pytest.approx((0.0, 0.0), abs=1e-6)  # both start at rest
+    # the arms go where they are sent: after the first step they are off the expert's path by the shift
+    assert rows[1].arm_drift_cm == pytest.approx((100 * shift, 100 * shift), abs=0.3)
+    if shift == 0.0:
+        assert len(rows) == len(expert.keyposes)  # the replayed expert finishes the episode
+    table = drift_table(rows)
+    assert "pick_up_plate / base" in table and f"| k0 | 1 | {100 * shift:.1f} | {100 * shift:.1f} | 0.0 |" in table
+
+
+def test_drift_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_store, tmp_path, capsys):
+    run = train(
+        TrainConfig(
+            data=str(store_path(tiny_store, "train")),
+            out=str(tmp_path / "run"),
+            preset="debug",
+            composition="3_3",
+            steps=2,
+            batch_size=4,
+            progress=False,
+        )
+    )
+    out = tmp_path / "drift.json"
+    args = ["drift", str(run), "--tasks", "handover", "--configs", "base", "--episodes", "1", "--max-steps", "3"]
+    assert main([*args, "--out", str(out)]) == 0
+    assert "handover / base" in capsys.readouterr().out
+    rows = json.loads(out.read_text())
+    assert 1 <= len(rows) <= 3 and all(len(r["closed_loop_cm"]) == 2 for r in rows)
+    assert main([*args, "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
