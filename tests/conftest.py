@@ -27,3 +27,22 @@ def tiny_store(tmp_path_factory):
         CollectConfig(tasks=("handover",), out=out, train_episodes=3, val_episodes=1, image_size=32), progress=False
     )
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_store, tmp_path_factory):
+    """A debug-preset flow actor trained for 2 steps on ``tiny_store`` (its run folder; read it, never write)."""
+    from biroad.data import store_path
+    from biroad.train import TrainConfig, train
+
+    return train(
+        TrainConfig(
+            data=str(store_path(tiny_store, "train")),
+            out=str(tmp_path_factory.mktemp("tiny_run") / "r"),
+            preset="debug",
+            composition="3_3",
+            steps=2,
+            batch_size=4,
+            progress=False,
+        )
+    )

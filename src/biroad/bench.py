@@ -47,6 +47,7 @@ class Experiment:
     tasks: tuple[str, ...] | None = None  # None: every registered task family
     train_episodes: int = 95  # collected per task and configuration
     val_episodes: int = 10
+    perturb: float = 0.0  # m: recovery demonstrations in the training pool (``biroad collect --perturb``)
     eval_episodes: int = 50  # per task and configuration
     preset: str = "cpu"
     steps: int | None = None  # None: the preset's default
@@ -164,6 +165,7 @@ def run_experiment(
                 val_episodes=exp.val_episodes,
                 image_size=exp.image_size,
                 workers=workers,
+                perturb=exp.perturb,
             ),
             progress=progress,
         ),

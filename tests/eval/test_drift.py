@@ -9,10 +9,9 @@ import pytest
 import torch
 
 from biroad.cli.main import main
-from biroad.data import eval_episodes, store_path
+from biroad.data import eval_episodes
 from biroad.eval.drift import closed_loop_drift, drift_table
 from biroad.sim import run_expert
-from biroad.train import TrainConfig, train
 
 
 class _Replay:
@@ -50,18 +49,8 @@ def test_drift_separates_prediction_error_from_where_the_arms_went(shift):
     assert "pick_up_plate / base" in table and f"| k0 | 1 | {100 * shift:.1f} | {100 * shift:.1f} | 0.0 |" in table
 
 
-def test_drift_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_store, tmp_path, capsys):
-    run = train(
-        TrainConfig(
-            data=str(store_path(tiny_store, "train")),
-            out=str(tmp_path / "run"),
-            preset="debug",
-            composition="3_3",
-            steps=2,
-            batch_size=4,
-            progress=False,
-        )
-    )
+def test_drift_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tmp_path, capsys):
+    run = tiny_run
     out = tmp_path / "drift.json"
     args = ["drift", str(run), "--tasks", "handover", "--configs", "base", "--episodes", "1", "--max-steps", "3"]
     assert main([*args, "--out", str(out)]) == 0

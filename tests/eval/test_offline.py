@@ -12,7 +12,6 @@ from torch import nn
 from biroad.cli.main import main
 from biroad.data import open_dataset, store_path
 from biroad.eval.offline import keypose_error_table, keypose_errors
-from biroad.train import TrainConfig, train
 
 
 class _Oracle(nn.Module):
@@ -47,18 +46,8 @@ def test_errors_are_split_by_keypose_index(tiny_store):
     assert "| handover | base | 0.0 (1.00) | 5.0 (0.00) |" in table
 
 
-def test_errors_of_a_trained_checkpoint_are_deterministic_and_cli_writes_json(tiny_store, tmp_path, capsys):
-    run = train(
-        TrainConfig(
-            data=str(store_path(tiny_store, "train")),
-            out=str(tmp_path / "run"),
-            preset="debug",
-            composition="3_3",
-            steps=2,
-            batch_size=4,
-            progress=False,
-        )
-    )
+def test_errors_of_a_trained_checkpoint_are_deterministic_and_cli_writes_json(tiny_store, tiny_run, tmp_path, capsys):
+    run = tiny_run
     from biroad.train.checkpoint import load_policy
 
     val = store_path(tiny_store, "val")

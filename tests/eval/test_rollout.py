@@ -6,27 +6,15 @@ import json
 
 import pytest
 
-from biroad.data import eval_episodes, store_path
+from biroad.data import eval_episodes
 from biroad.eval.report import summary_table
 from biroad.eval.results import Results
 from biroad.eval.rollout import EvalConfig, evaluate, read_records
-from biroad.train import TrainConfig, train
 
 
 @pytest.fixture(scope="module")
-def run(tiny_store, tmp_path_factory):
-    out = tmp_path_factory.mktemp("run") / "r"
-    return train(
-        TrainConfig(
-            data=str(store_path(tiny_store, "train")),
-            out=str(out),
-            preset="debug",
-            composition="3_3",
-            steps=2,
-            batch_size=4,
-            progress=False,
-        )
-    )
+def run(tiny_run):
+    return tiny_run
 
 
 def test_evaluation_records_resumes_and_writes_results(run, tmp_path, monkeypatch):
