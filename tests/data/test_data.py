@@ -216,7 +216,7 @@ def test_collect_refuses_other_settings_and_bad_arguments(pool, tmp_path):
     assert (tmp_path / "other" / "train.zarr" / "notes.txt").read_text() == "mine"  # untouched
 
 
-def test_recovery_demonstrations_displace_only_free_arms_and_keep_the_expert_labels(tmp_path):
+def test_recovery_demonstrations_displace_free_arms_and_articulated_holds_and_keep_the_expert_labels(tmp_path):
     kw = {"role_config": C.BASE, "seed": 100_000, "cameras": ("front",), "image_size": SIZE}
     clean = sim.run_expert("put_item_in_drawer", **kw)
     res = sim.run_expert("put_item_in_drawer", perturb=0.01, **kw)
@@ -229,13 +229,23 @@ def test_recovery_demonstrations_displace_only_free_arms_and_keep_the_expert_lab
     assert np.all(shift[..., 3:] == 0)  # positions only: rotations and grippers are the expert's
     dist = np.abs(shift[..., :3]).max(-1)
     assert 0 < dist.max() <= 0.02 + 1e-12  # clipped at 2 sigma
-    is_open = res.keyposes[..., C.KEYPOSE_DIM - 1] > 0.5
-    was_open = np.concatenate([np.ones((1, 2), dtype=bool), is_open[:-1]])
-    moved = dist > 0
-    assert moved.any() and not (moved & ~(is_open & was_open)).any()  # never an arm that holds or grasps
-    # the arm went where it was sent, so the next observation shows it off the expert's path
+
+    def moved_and_gripper(r):
+        is_open = r.keyposes[..., C.KEYPOSE_DIM - 1] > 0.5
+        was_open = np.concatenate([np.ones((1, 2), dtype=bool), is_open[:-1]])
+        return np.abs(r.executed - r.keyposes).max(-1) > 0, is_open, was_open
+
+    moved, is_open, was_open = moved_and_gripper(res)
+    assert not (moved & (is_open != was_open)).any()  # never at a grasp or a release
+    assert (moved & is_open).any()  # free arms
+    assert (moved & ~is_open).any()  # the arm pulling the drawer: a part on a slide takes up the displacement
+    # an arm holding a free object is never displaced (where the object ends up is what a task checks)
+    moved, is_open, _ = moved_and_gripper(sim.run_expert("handover", role_config=C.BASE, seed=100_000, perturb=0.01))
+    assert moved.any() and not (moved & ~is_open).any()
+    # a free arm goes where it was sent, so the next observation shows it off the expert's path (an arm on a
+    # door or drawer ends where the joint lets it)
     reached = np.stack([o[C.PROPRIO][:, :3] for o in res.observations[1:]])
-    far = dist > 0.008
+    far = (dist > 0.008) & (res.keyposes[..., C.KEYPOSE_DIM - 1] > 0.5)
     assert far.any()
     assert np.abs(reached - res.executed[..., :3]).max(-1)[far].max() < 0.004
     with pytest.raises(ValueError, match="perturb"):

@@ -24,7 +24,7 @@ class ExpertResult:
     ``k``; ``observations[k]`` is the observation it was chosen from, so ``(observations[k], keyposes[k])`` is
     one training transition; ``observations[-1]`` is the final observation (``K + 1`` in all, when
     cameras were given; empty otherwise). ``executed[k]`` is the action the arms were sent: the keypose
-    itself, or with ``perturb`` a keypose whose free arms' positions were displaced (see ``run_expert``).
+    itself, or with ``perturb`` a keypose with some arms' positions displaced (see ``run_expert``).
     """
 
     task: str
@@ -60,12 +60,14 @@ def run_expert(
         cameras: cameras to record at every keypose (none by default: fast).
         env: an environment of that task and configuration to reuse (its cameras and image size are
             used); one is built when None.
-        perturb: recovery demonstrations (DART, Laskey et al. 2017), in metres. When > 0, each *free* arm
-            (gripper open at this keypose and at the one before, so it neither holds nor takes anything)
-            is sent to its keypose displaced by noise ``N(0, perturb^2)`` per axis, clipped at
-            ``2 perturb``; the keypose recorded (the label) stays the expert's. The next observation then
-            shows the arm off its path and the keypose chosen from it leads back: what a policy whose own
-            steps land a little off needs to have seen. The noise comes from the seed (deterministic).
+        perturb: recovery demonstrations (DART, Laskey et al. 2017), in metres. When > 0, an arm is sent to
+            its keypose displaced by noise ``N(0, perturb^2)`` per axis, clipped at ``2 perturb``, if it neither
+            grasps nor releases at this keypose and either holds nothing or holds a part that moves on a hinge
+            or slide (a door, a lid, a drawer: the joint takes up the displacement); an arm holding a free
+            object is never displaced (the object's placement is what the task checks). The keypose recorded
+            (the label) stays the expert's, so the next observation shows the arm, and maybe a door, off the
+            expert's path, and the keypose chosen from it leads back: what a policy whose own steps land a
+            little off needs to have seen. The noise comes from the seed (deterministic).
     """
     if perturb < 0:
         raise ValueError(f"perturb is a distance in metres and must be >= 0, got {perturb}")
@@ -94,7 +96,9 @@ def run_expert(
             sent = action
             is_open = action[:, C.KEYPOSE_DIM - 1] > 0.5
             if perturb > 0:
-                free = is_open & was_open
+                steady = is_open == was_open  # not grasping, not releasing at this keypose
+                holds_part = np.array([sim.grasp.holds_articulated(arm) for arm in (0, 1)])
+                free = steady & (is_open | holds_part)
                 shift = np.clip(noise.normal(0.0, perturb, size=(2, 3)), -2 * perturb, 2 * perturb)
                 sent = action.copy()
                 sent[:, :3] += shift * free[:, None]

@@ -35,6 +35,17 @@ def add_grasp_welds(spec: mujoco.MjSpec, graspables: list[str]) -> None:
             eq.solref = list(WELD_SOLREF)
 
 
+def _on_a_joint(model: mujoco.MjModel, body: int) -> bool:
+    """Whether ``body``, or the nearest body above it that has joints, moves on hinges or slides (not free)."""
+    while body > 0:
+        n = model.body_jntnum[body]
+        if n:
+            adr = model.body_jntadr[body]
+            return bool(np.all(model.jnt_type[adr : adr + n] != mujoco.mjtJoint.mjJNT_FREE))
+        body = model.body_parentid[body]
+    return False
+
+
 class GraspManager:
     """Which arm holds which graspable body, and the welds that make it so."""
 
@@ -47,6 +58,7 @@ class GraspManager:
         self.geom_body = m.geom_bodyid
         self.holding: list[int | None] = [None, None]
         self.first_grasper: dict[int, int] = {}  # body -> the arm that attached it first this episode
+        self.articulated = {b: _on_a_joint(m, b) for b in self.bodies}
 
     def reset(self) -> None:
         self.cell.data.eq_active[:] = self.cell.model.eq_active0
@@ -54,6 +66,11 @@ class GraspManager:
             self.cell.data.eq_active[key] = 0
         self.holding = [None, None]
         self.first_grasper = {}
+
+    def holds_articulated(self, arm: int) -> bool:
+        """Whether ``arm`` holds a part that moves on a hinge or slide (a door, a lid, a drawer's handle)."""
+        body = self.holding[arm]
+        return body is not None and self.articulated[body]
 
     def held_by(self, body: int) -> list[int]:
         """Arms holding ``body``."""
