@@ -57,6 +57,10 @@ class Experiment:
     image_size: int = 128
 
 
+# Recovery demonstrations (``biroad collect --perturb``) for the experiments trained at the cpu preset's full
+# budget: at 6,000 steps on eight families they lift the flow actor's mean success from 22% to 58% (README).
+RECOVERY = 0.015
+
 FLOW = MethodSpec()
 FLOW_BIROAD = MethodSpec(overrides={"biroad": "biroad", "biroad_placement": "full", "biroad_mode": "residual"})
 
@@ -88,6 +92,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             MethodSpec(overrides={"biroad": "paired_mlp", "biroad_placement": "full"}),
             FLOW_BIROAD,
         ),
+        perturb=RECOVERY,
         compositions=("95_5",),
     ),
     "data-baselines": Experiment(
@@ -101,6 +106,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             MethodSpec(augment="mirror"),
             FLOW_BIROAD,
         ),
+        perturb=RECOVERY,
         compositions=("95_5",),
     ),
     "main-flow": Experiment(
@@ -108,6 +114,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         description="flow actor vs + BiRoAD (full, residual) at 50:50 and 95:5 on every family, cpu preset, "
         "50 + 50 evaluation episodes per family (the paper's main comparison for 3DFA)",
         methods=(FLOW, FLOW_BIROAD),
+        perturb=RECOVERY,
         compositions=("50_50", "95_5"),
     ),
 }
