@@ -12,7 +12,8 @@ demonstrations, ``biroad collect --perturb``, are for)::
     print(drift_table(rows))
 
 The closed loop uses the evaluation's seeds, noise and step limit, so it is the episode ``biroad eval``
-rolls out.
+rolls out. Steps are compared by index: once a closed loop repeats or skips a keypose, its later steps no
+longer line up with the expert's, so read the rows up to the first divergence.
 """
 
 from __future__ import annotations
