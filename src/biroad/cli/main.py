@@ -280,8 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=0.0,
         metavar="METRES",
-        help="recovery demonstrations (DART): send free arms to their keyposes displaced by this much noise "
-        "(std per axis, m; e.g. 0.015), label with the expert's keyposes; training split only (default 0: clean)",
+        help="recovery demonstrations (DART): send arms that hold nothing, or a door, lid or drawer, to their "
+        "keyposes displaced by this much noise (std per axis, m; e.g. 0.015) and label with the expert's keyposes; "
+        "training split only (default 0: clean)",
     )
     col.add_argument("--no-progress", action="store_true", help="no progress bar")
     col.set_defaults(func=_collect)

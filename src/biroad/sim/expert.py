@@ -98,10 +98,10 @@ def run_expert(
             if perturb > 0:
                 steady = is_open == was_open  # not grasping, not releasing at this keypose
                 holds_part = np.array([sim.grasp.holds_articulated(arm) for arm in (0, 1)])
-                free = steady & (is_open | holds_part)
+                displace = steady & (is_open | holds_part)
                 shift = np.clip(noise.normal(0.0, perturb, size=(2, 3)), -2 * perturb, 2 * perturb)
                 sent = action.copy()
-                sent[:, :3] += shift * free[:, None]
+                sent[:, :3] += shift * displace[:, None]
             was_open = is_open
             executed.append(sent)
             obs, _, terminated, truncated, info = env.step(sent)
