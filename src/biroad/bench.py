@@ -58,7 +58,7 @@ class Experiment:
 
 
 # Recovery demonstrations (``biroad collect --perturb``) for the experiments trained at the cpu preset's full
-# budget: at 6,000 steps on eight families they lift the flow actor's mean success from 22% to 58% (README).
+# budget: at 6,000 steps on eight families they lift the flow actor's mean success from 22% to 56% (README).
 RECOVERY = 0.015
 
 FLOW = MethodSpec()
