@@ -150,36 +150,43 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _keypose_errors(args: argparse.Namespace) -> int:
+def _rows_out(args: argparse.Namespace):
+    """``--out`` of a diagnostic command: refused before the (minutes-long) run if it exists without
+    ``--overwrite``; returns a writer of the rows as JSON (a no-op without ``--out``)."""
     import json
     from pathlib import Path
 
     from biroad._io import atomic_write_text
-    from biroad.eval.offline import keypose_error_table, keypose_errors
-    from biroad.train.checkpoint import load_policy
 
     out = Path(args.out) if args.out else None
     if out is not None and out.exists() and not args.overwrite:
         raise FileExistsError(f"{out} exists; pass --overwrite to replace it, or choose another --out")
+
+    def write(rows: list) -> None:
+        if out is not None:
+            text = json.dumps([r.to_dict() for r in rows], indent=1) + "\n"
+            atomic_write_text(out, text, overwrite=args.overwrite)  # refuses again if it appeared meanwhile
+            print(f"wrote {out}", file=sys.stderr)
+
+    return write
+
+
+def _keypose_errors(args: argparse.Namespace) -> int:
+    from biroad.eval.offline import keypose_error_table, keypose_errors
+    from biroad.train.checkpoint import load_policy
+
+    write = _rows_out(args)
     rows = keypose_errors(load_policy(args.checkpoint), args.data, tasks=args.tasks, seed=args.seed)
     print(keypose_error_table(rows))
-    if out is not None:
-        atomic_write_text(out, json.dumps([r.to_dict() for r in rows], indent=1) + "\n", overwrite=args.overwrite)
-        print(f"wrote {out}", file=sys.stderr)
+    write(rows)
     return 0
 
 
 def _drift(args: argparse.Namespace) -> int:
-    import json
-    from pathlib import Path
-
-    from biroad._io import atomic_write_text
     from biroad.eval.drift import closed_loop_drift, drift_table
     from biroad.train.checkpoint import load_policy
 
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not args.overwrite:
-        raise FileExistsError(f"{out} exists; pass --overwrite to replace it, or choose another --out")
+    write = _rows_out(args)
     policy = load_policy(args.checkpoint).eval()
     rows = [
         r
@@ -188,9 +195,7 @@ def _drift(args: argparse.Namespace) -> int:
         for r in closed_loop_drift(policy, task, rc, episodes=args.episodes, max_steps=args.max_steps)
     ]
     print(drift_table(rows))
-    if out is not None:
-        atomic_write_text(out, json.dumps([r.to_dict() for r in rows], indent=1) + "\n", overwrite=args.overwrite)
-        print(f"wrote {out}", file=sys.stderr)
+    write(rows)
     return 0
 
 
