@@ -8,9 +8,12 @@ Prints, for the ``cpu`` and ``paper`` presets (synthetic batches of the real sha
     minus that of the same process without them);
   * inference milliseconds per keypose (batch 1, the preset's flow steps);
   * BiRoAD's share of the parameters;
+  * the noise-free accounting of one training step: matmul FLOPs (forward + backward, from
+    ``torch.utils.flop_counter``) with BiRoAD's own share, and the bytes a step holds: activations saved
+    for backward plus 16 B per parameter (fp32 weights, gradients and AdamW's two moments);
 and, with ``--episodes``, evaluation episodes per minute in the simulator (one worker, cpu preset).
 
-Usage: ``python benchmarks/policy_cost.py [--threads 2] [--batch 16] [--episodes 0]``
+Usage: ``python benchmarks/policy_cost.py [--threads 2] [--batch 16] [--episodes 0] [--count-only]``
 """
 
 from __future__ import annotations
@@ -58,6 +61,39 @@ def step_fn(policy, batch):
     return step
 
 
+def step_accounting(policy, batch) -> dict:
+    """FLOPs and held bytes of one forward + backward, counted rather than timed (the same on any machine)."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+    from torch.utils.flop_counter import FlopCounterMode
+
+    params = {p.untyped_storage().data_ptr() for p in policy.parameters()}
+    saved: dict[int, int] = {}
+
+    def pack(t: torch.Tensor) -> torch.Tensor:
+        ptr = t.untyped_storage().data_ptr()
+        if ptr not in params:  # weights saved for backward are not activations; views share one storage
+            saved[ptr] = t.untyped_storage().nbytes()
+        return t
+
+    class OpCounter(TorchDispatchMode):  # each aten op that is not a view is about one kernel launch on a GPU
+        ops = 0
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            OpCounter.ops += not func.is_view
+            return func(*args, **(kwargs or {}))
+
+    counter = FlopCounterMode(display=False)
+    with counter, OpCounter(), torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        loss, _ = policy.compute_loss(batch)
+        loss.backward()
+    policy.zero_grad(set_to_none=True)
+    n = sum(p.numel() for p in policy.parameters())
+    # modules are named by class when the top module's forward is not the entry point
+    biroad = sum(sum(c.values()) for k, c in counter.get_flop_counts().items() if k in ("BiRoAD", "PairedMLP"))
+    held = sum(saved.values()) + 16 * n
+    return {"flops": counter.get_total_flops(), "biroad_flops": biroad, "held": held, "ops": OpCounter.ops}
+
+
 def memory_child(preset: str, biroad: bool, b: int, threads: int, steps: int) -> None:
     """Peak resident memory (kB) of a process that builds the policy and a batch, then trains ``steps``."""
     torch.set_num_threads(threads)
@@ -97,6 +133,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=16, help="training batch (the paper's global batch is 256)")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=0, help="also time this many simulator episodes")
+    parser.add_argument("--count-only", action="store_true", help="only the counted table (no timing: busy machines)")
     parser.add_argument("--memory-child", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.memory_child:
@@ -106,15 +143,36 @@ def main() -> None:
         return
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} thread(s), batch {args.batch}, 3 cameras at 128x128")
-    print(
-        "| preset | params base | BiRoAD share | train it/s base | + BiRoAD | time ratio | peak MB base | + BiRoAD "
-        "| memory ratio | infer ms/keypose base | + BiRoAD |"
-    )
-    print("|" + "---|" * 11)
+    built = {}
     for preset in ("cpu", "paper"):
         torch.manual_seed(0)
         pols = {v: build(preset, v).train() for v in (False, True)}
-        batch = batch_for(pols[False], args.batch)
+        built[preset] = pols, batch_for(pols[False], args.batch)
+    print(f"\ncounted, not timed (one training step, batch {args.batch}):")
+    print(
+        "| preset | params base | BiRoAD share | GFLOP base | + BiRoAD | FLOP ratio | BiRoAD's own FLOPs "
+        "| held MB base | + BiRoAD | held ratio | aten ops base | + BiRoAD |"
+    )
+    print("|" + "---|" * 12)
+    for preset, (pols, batch) in built.items():
+        n = {v: sum(x.numel() for x in p.parameters()) for v, p in pols.items()}
+        a = {v: step_accounting(p, batch) for v, p in pols.items()}
+        print(
+            f"| {preset} | {n[False]:,} | {100 * (n[True] - n[False]) / n[True]:.2f}% | {a[False]['flops'] / 1e9:.2f} "
+            f"| {a[True]['flops'] / 1e9:.2f} | {a[True]['flops'] / a[False]['flops']:.4f} "
+            f"| {100 * a[True]['biroad_flops'] / a[True]['flops']:.3f}% | {a[False]['held'] / 2**20:.0f} "
+            f"| {a[True]['held'] / 2**20:.0f} | {a[True]['held'] / a[False]['held']:.4f} "
+            f"| {a[False]['ops']:,} | {a[True]['ops']:,} |"
+        )
+    if args.count_only:
+        return
+    print("\ntimed:")
+    print(
+        "| preset | train it/s base | + BiRoAD | time ratio | peak MB base | + BiRoAD | memory ratio "
+        "| infer ms/keypose base | + BiRoAD |"
+    )
+    print("|" + "---|" * 9)
+    for preset, (pols, batch) in built.items():
         steps = {v: step_fn(p, batch) for v, p in pols.items()}
         for s in steps.values():  # warm-up
             s()
@@ -135,13 +193,9 @@ def main() -> None:
             for _ in range(5):
                 p.predict(one)
             infer[v] = (time.perf_counter() - t0) / 5 * 1e3
-        n = {v: sum(x.numel() for x in p.parameters()) for v, p in pols.items()}
-        share = (n[True] - n[False]) / n[True]
-        mem_ratio = mem[True] / max(mem[False], 1e-9)
         print(
-            f"| {preset} | {n[False]:,} | {100 * share:.2f}% | {1 / t[False]:.2f} | {1 / t[True]:.2f} | "
-            f"{t[True] / t[False]:.3f} | {mem[False]:.0f} | {mem[True]:.0f} | {mem_ratio:.3f} | "
-            f"{infer[False]:.1f} | {infer[True]:.1f} |"
+            f"| {preset} | {1 / t[False]:.2f} | {1 / t[True]:.2f} | {t[True] / t[False]:.3f} | {mem[False]:.0f} "
+            f"| {mem[True]:.0f} | {mem[True] / max(mem[False], 1e-9):.3f} | {infer[False]:.1f} | {infer[True]:.1f} |"
         )
     if args.episodes:
         import tempfile
