@@ -206,6 +206,18 @@ def test_depth_to_pcd_matches_the_simulator():
     np.testing.assert_allclose(got.numpy(), ref, atol=1e-5)
 
 
+def test_depth_to_pcd_with_a_stride_gives_the_patch_centres_exactly():
+    g = torch.Generator().manual_seed(0)
+    depth = torch.rand(2, 3, 16, 24, generator=g) + 0.5
+    k = torch.tensor([[20.0, 0, 11.5], [0, 20.0, 7.5], [0, 0, 1]]).expand(2, 3, 3, 3)
+    e = torch.eye(4).repeat(2, 3, 1, 1)
+    e[..., :3, 3] = torch.rand(2, 3, 3, generator=g)
+    full = depth_to_pcd(depth, k, e)
+    for s in (2, 4, 8):
+        torch.testing.assert_close(depth_to_pcd(depth, k, e, s), full[..., s // 2 :: s, s // 2 :: s], rtol=0, atol=0)
+    assert depth_to_pcd(depth, k, e, 8).shape == (2, 3, 3, 2, 3)
+
+
 def test_rotation_6d_round_trip():
     q = torch.nn.functional.normalize(torch.randn(100, 4), dim=-1)
     back = sixd_to_quat(quat_to_6d(q))

@@ -41,13 +41,14 @@ class Rotary3D(nn.Module):
         self.register_buffer("freqs", freqs.contiguous(), persistent=False)
 
     def angles(self, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``cos, sin`` of shape ``(B, heads, N, 3 * pairs)`` for positions ``(B, N, 3)``."""
-        a = pos[:, None, :, :, None] * self.freqs[None, :, None, None, :]  # (B, heads, N, 3, pairs)
+        """``cos, sin`` of shape ``(B, N, heads, 3 * pairs)`` for positions ``(B, N, 3)``."""
+        a = pos[:, :, None, :, None] * self.freqs[None, None, :, None, :]  # (B, N, heads, 3, pairs)
         a = a.flatten(-2)
         return a.cos(), a.sin()
 
     def rotate(self, x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
-        """Rotate ``x`` ``(B, heads, N, head_dim)``."""
+        """Rotate ``x`` ``(B, N, heads, head_dim)``, the layout a projection gives: all operands of the products
+        then share one memory order (with heads before tokens, a step's rotations take about a fifth longer)."""
         h = self.rotated // 2
         x1, x2, rest = x[..., :h], x[..., h : self.rotated], x[..., self.rotated :]
         return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos, rest], dim=-1)
@@ -92,9 +93,9 @@ class AttentionBlock(nn.Module):
             nn.init.zeros_(self.ada.weight)
             nn.init.zeros_(self.ada.bias)
 
-    def _split(self, x: torch.Tensor) -> torch.Tensor:
+    def _heads(self, x: torch.Tensor) -> torch.Tensor:
         b, n, _ = x.shape
-        return x.view(b, n, self.heads, self.head_dim).transpose(1, 2)  # (B, heads, N, head_dim)
+        return x.view(b, n, self.heads, self.head_dim)  # (B, N, heads, head_dim)
 
     def forward(
         self,
@@ -121,14 +122,15 @@ class AttentionBlock(nn.Module):
             src, src_pos = self.norm_ctx(ctx), ctx_pos
         else:
             src, src_pos = h, pos
-        q = self._split(self.q(h))
-        k, v = (self._split(t) for t in self.kv(src).chunk(2, dim=-1))
+        q = self._heads(self.q(h))
+        k, v = (self._heads(t) for t in self.kv(src).chunk(2, dim=-1))
         if self.rotary is not None:
             if pos is None or src_pos is None:
                 raise ValueError("a rotary block needs token positions")
             cq, sq = self.rotary.angles(pos)
             ck, sk = self.rotary.angles(src_pos)
             q, k = self.rotary.rotate(q, cq, sq), self.rotary.rotate(k, ck, sk)
+        q, k, v = (t.transpose(1, 2) for t in (q, k, v))  # (B, heads, N, head_dim)
         mask = None if key_padding is None else ~key_padding[:, None, None, :]  # True = attend
         a = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0)
         a = a.transpose(1, 2).reshape(x.shape)

@@ -6,13 +6,19 @@ import roma
 import torch
 
 
-def depth_to_pcd(depth: torch.Tensor, intrinsics: torch.Tensor, extrinsics: torch.Tensor) -> torch.Tensor:
+def depth_to_pcd(
+    depth: torch.Tensor, intrinsics: torch.Tensor, extrinsics: torch.Tensor, stride: int = 1
+) -> torch.Tensor:
     """World points ``(B, ncam, 3, H, W)`` from ``depth`` ``(B, ncam, H, W)`` (metres), ``intrinsics``
     ``(B, ncam, 3, 3)`` and camera-to-world ``extrinsics`` ``(B, ncam, 4, 4)`` (OpenCV axes); the
-    convention of ``biroad.sim.render``."""
+    convention of ``biroad.sim.render``. ``stride > 1`` gives only the centre pixel of each ``stride x stride``
+    patch, ``(B, ncam, 3, H / stride, W / stride)``: the same values as ``pcd[..., s//2::s, s//2::s]``, without
+    computing the rest."""
+    off = stride // 2
+    depth = depth[..., off::stride, off::stride]
     h, w = depth.shape[-2:]
-    u = torch.arange(w, device=depth.device, dtype=depth.dtype)
-    v = torch.arange(h, device=depth.device, dtype=depth.dtype)
+    u = torch.arange(w, device=depth.device, dtype=depth.dtype) * stride + off
+    v = torch.arange(h, device=depth.device, dtype=depth.dtype) * stride + off
     fx, fy = intrinsics[..., 0, 0, None, None], intrinsics[..., 1, 1, None, None]  # (B, ncam, 1, 1)
     cx, cy = intrinsics[..., 0, 2, None, None], intrinsics[..., 1, 2, None, None]
     x = (u.view(1, 1, 1, w) - cx) / fx * depth

@@ -74,7 +74,6 @@ class SceneEncoder(nn.Module):
             ]
         self.net = nn.Sequential(*layers)
         self.proj = nn.Conv2d(chans[-1], cfg.embedding_dim, 1)
-        self.stride = cfg.token_stride
         self.downsample = cfg.image_downsample
         self.camera_embed = nn.Parameter(torch.zeros(len(cfg.cameras), cfg.embedding_dim))
         if cfg.backbone_weights:
@@ -82,8 +81,9 @@ class SceneEncoder(nn.Module):
 
             load_weights(self.net, cfg.backbone_weights)
 
-    def forward(self, rgb: torch.Tensor, pcd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``rgb`` (B, ncam, 3, H, W) uint8, ``pcd`` (B, ncam, 3, H, W) -> tokens (B, S, C), xyz (B, S, 3)."""
+    def forward(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``rgb`` (B, ncam, 3, H, W) uint8 and ``xyz`` (B, ncam, 3, h', w'), the point seen at the centre of each
+        token's patch (``depth_to_pcd(..., stride=token_stride)``) -> tokens (B, S, C), xyz (B, S, 3)."""
         b, n = rgb.shape[:2]
         x = rgb.flatten(0, 1).float() / 255.0
         x = (x - 0.45) / 0.25
@@ -92,9 +92,10 @@ class SceneEncoder(nn.Module):
         feats = self.proj(self.net(x))  # (B*ncam, C, h', w')
         feats = feats.unflatten(0, (b, n)) + self.camera_embed[None, :, :, None, None]
         tokens = feats.permute(0, 1, 3, 4, 2).reshape(b, -1, feats.shape[2])  # (B, ncam*h'*w', C)
-        # the point seen at the centre of each token's patch
-        s = self.stride
-        xyz = pcd[..., s // 2 :: s, s // 2 :: s]  # (B, ncam, 3, h', w')
+        if xyz.shape[-2:] != feats.shape[-2:]:
+            raise ValueError(
+                f"expected token points (B, ncam, 3, {feats.shape[-2]}, {feats.shape[-1]}), got {tuple(xyz.shape)}"
+            )
         xyz = xyz.permute(0, 1, 3, 4, 2).reshape(b, -1, 3)
         return tokens, xyz
 
@@ -208,7 +209,8 @@ class FlowActor(Policy):
                 f"expected rgb of shape (B, {len(self.config.cameras)}, 3, {self.config.image_size}, "
                 f"{self.config.image_size}) for cameras {self.config.cameras}, got {tuple(rgb.shape)}"
             )
-        pcd = depth_to_pcd(obs["depth"].float(), obs["intrinsics"].float(), obs["extrinsics"].float())
+        stride = self.config.token_stride  # only the points the scene tokens sit at
+        pcd = depth_to_pcd(obs["depth"].float(), obs["intrinsics"].float(), obs["extrinsics"].float(), stride)
         scene, scene_xyz = self.scene(rgb, pcd)
         scene_xyz = self._clamp_xyz(scene_xyz)
         if self.scene_pos is not None:
