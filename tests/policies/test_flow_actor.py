@@ -188,6 +188,15 @@ def test_rotary_attention_depends_on_relative_positions_only():
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
         c = block(x, pos=pos * 1.5, **kw)  # not invariant to scaling: positions matter
         assert not torch.allclose(a, c, atol=1e-3)
+        if cross:  # keys and values computed once give the same numbers
+            torch.testing.assert_close(block(x, pos=pos, ctx_kv=block.context(ctx, cpos)), a, rtol=0, atol=0)
+            with pytest.raises(ValueError, match="token positions"):
+                block.context(ctx)
+            with pytest.raises(ValueError, match="needs ctx"):
+                block(x, pos=pos)
+        else:
+            with pytest.raises(ValueError, match="only a cross-attention block"):
+                block.context(ctx, cpos)
 
 
 def test_depth_to_pcd_matches_the_simulator():

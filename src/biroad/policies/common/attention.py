@@ -97,6 +97,22 @@ class AttentionBlock(nn.Module):
         b, n, _ = x.shape
         return x.view(b, n, self.heads, self.head_dim)  # (B, N, heads, head_dim)
 
+    def _keys_values(self, src: torch.Tensor, src_pos: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        k, v = (self._heads(t) for t in self.kv(src).chunk(2, dim=-1))
+        if self.rotary is not None:
+            if src_pos is None:
+                raise ValueError("a rotary block needs token positions")
+            k = self.rotary.rotate(k, *self.rotary.angles(src_pos))
+        return k.transpose(1, 2), v.transpose(1, 2)  # (B, heads, M, head_dim)
+
+    def context(self, ctx: torch.Tensor, ctx_pos: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """A cross block's keys and values of ``ctx``: they depend on the context only, so a caller that attends
+        to one context several times (the denoising steps of one observation) computes them once and passes
+        them as ``forward(..., ctx_kv=...)``; the result is the same as passing ``ctx``."""
+        if not self.cross:
+            raise ValueError("only a cross-attention block has a context")
+        return self._keys_values(self.norm_ctx(ctx), ctx_pos)
+
     def forward(
         self,
         x: torch.Tensor,
@@ -106,8 +122,10 @@ class AttentionBlock(nn.Module):
         ctx_pos: torch.Tensor | None = None,
         cond: torch.Tensor | None = None,
         key_padding: torch.Tensor | None = None,
+        ctx_kv: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
-        """``key_padding`` ``(B, M)`` (or ``(B, N)`` for self-attention): True marks keys to ignore."""
+        """``key_padding`` ``(B, M)`` (or ``(B, N)`` for self-attention): True marks keys to ignore. A cross block
+        takes ``ctx`` (and ``ctx_pos``), or their ``context(ctx, ctx_pos)`` as ``ctx_kv``."""
         if self.ada is not None:
             if cond is None:
                 raise ValueError("this block is conditioned: pass cond")
@@ -116,21 +134,20 @@ class AttentionBlock(nn.Module):
             sh1 = sc1 = sh2 = sc2 = 0.0
             g1 = g2 = 1.0
         h = self.norm1(x) * (1 + sc1) + sh1
-        if self.cross:
-            if ctx is None:
-                raise ValueError("a cross-attention block needs ctx")
-            src, src_pos = self.norm_ctx(ctx), ctx_pos
-        else:
-            src, src_pos = h, pos
         q = self._heads(self.q(h))
-        k, v = (self._heads(t) for t in self.kv(src).chunk(2, dim=-1))
         if self.rotary is not None:
-            if pos is None or src_pos is None:
+            if pos is None:
                 raise ValueError("a rotary block needs token positions")
-            cq, sq = self.rotary.angles(pos)
-            ck, sk = self.rotary.angles(src_pos)
-            q, k = self.rotary.rotate(q, cq, sq), self.rotary.rotate(k, ck, sk)
-        q, k, v = (t.transpose(1, 2) for t in (q, k, v))  # (B, heads, N, head_dim)
+            q = self.rotary.rotate(q, *self.rotary.angles(pos))
+        if not self.cross:
+            k, v = self._keys_values(h, pos)
+        elif ctx_kv is not None:
+            k, v = ctx_kv
+        elif ctx is None:
+            raise ValueError("a cross-attention block needs ctx (or ctx_kv)")
+        else:
+            k, v = self.context(ctx, ctx_pos)
+        q = q.transpose(1, 2)  # (B, heads, N, head_dim)
         mask = None if key_padding is None else ~key_padding[:, None, None, :]  # True = attend
         a = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0)
         a = a.transpose(1, 2).reshape(x.shape)

@@ -237,6 +237,8 @@ class FlowActor(Policy):
             "lang": lang,
             "lang_pad": pad,
             "proprio_cond": cond,
+            # the head's keys and values of the scene, once per observation rather than per denoising step
+            "scene_kv": [layer.context(scene, scene_xyz) for layer in self.cross_layers],
         }
         if self.config.position_anchor:  # candidate anchors of the position: every scene and proprio token
             enc["anchor_keys"] = self.anchor_k(self.anchor_norm(torch.cat([scene, tok], dim=1)))  # (B, S, C)
@@ -263,8 +265,8 @@ class FlowActor(Policy):
 
         traj = self.traj_lang(traj, ctx=enc["lang"], key_padding=enc["lang_pad"])
         traj = self._biroad("post_lang", traj)
-        for layer in self.cross_layers:
-            traj = layer(traj, ctx=enc["scene"], pos=traj_xyz, ctx_pos=enc["scene_xyz"], cond=cond)
+        for layer, kv in zip(self.cross_layers, enc["scene_kv"], strict=True):
+            traj = layer(traj, ctx_kv=kv, pos=traj_xyz, cond=cond)
         traj = self._biroad("pre_self_attn", traj)
         seq = torch.cat([traj, enc["fps"]], dim=1)  # [trajectory || sampled scene]
         seq_xyz = torch.cat([traj_xyz, enc["fps_xyz"]], dim=1)
