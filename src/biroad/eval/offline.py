@@ -57,7 +57,7 @@ def keypose_errors(
     import torch
 
     from biroad.data import open_dataset
-    from biroad.train.trainer import _collate, _to_device, action_errors, instructions_by_task_id, whole_store_dataset
+    from biroad.train.trainer import action_errors, instructions_by_task_id, ordered_batches, whole_store_dataset
 
     st = store if hasattr(store, "episodes") else open_dataset(store)
     tasks = list(tasks) if tasks is not None else list(st.tasks)
@@ -66,7 +66,6 @@ def keypose_errors(
         raise ValueError(f"tasks {missing} are not in {st.path} (it holds {list(st.tasks)})")
     data = whole_store_dataset(st, tasks)
     instructions = instructions_by_task_id(data)
-    loader = torch.utils.data.DataLoader(data, batch_size=batch_size, shuffle=False, collate_fn=_collate)
     first = next(iter(policy.parameters()), None)
     dev = first.device if first is not None else torch.device("cpu")
     gen = torch.Generator(device=dev).manual_seed(seed)
@@ -75,13 +74,12 @@ def keypose_errors(
     groups: dict[tuple[int, int, int], list[tuple[float, float, bool, bool]]] = defaultdict(list)
     try:
         with torch.no_grad():
-            for batch in loader:
-                b = _to_device(batch, dev, instructions)
+            for b in ordered_batches(data, batch_size, dev, instructions):
                 pos, rot, grip = (x.cpu() for x in action_errors(policy.predict(b, generator=gen), b["action"][:, -1]))
                 grip = grip.all(-1)
                 ok = (pos < 0.02).all(-1) & grip
-                for i in range(len(pos)):
-                    key = (int(batch["task_id"][i]), int(batch["role_config"][i]), int(batch["step"][i]))
+                keys = zip(*(b[k].tolist() for k in ("task_id", "role_config", "step")), strict=True)
+                for i, key in enumerate(keys):
                     groups[key].append((float(pos[i].max()), float(rot[i].max()), bool(ok[i]), bool(grip[i])))
     finally:
         policy.train(was_training)

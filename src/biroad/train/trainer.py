@@ -164,6 +164,16 @@ def _to_device(batch: Mapping[str, Any], device: torch.device, instructions: lis
     return out
 
 
+def ordered_batches(
+    dataset: KeyposeDataset, batch_size: int, device: torch.device, instructions: list[str]
+) -> Iterator[dict[str, Any]]:
+    """Every row of ``dataset`` in order, in batches on ``device`` with each row's instruction (validation and
+    offline errors)."""
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=_collate)
+    for batch in loader:
+        yield _to_device(batch, device, instructions)
+
+
 def normalizer_stats(dataset: KeyposeDataset) -> dict[str, torch.Tensor]:
     """Bounds of every position in the training rows (actions and proprioception)."""
     pos = np.concatenate(
@@ -212,10 +222,8 @@ def offline_metrics(
     was_training = policy.training
     policy.eval()
     gen = torch.Generator(device=device).manual_seed(seed)
-    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=_collate)
     losses, hits, pos_err, rot_err, grip_ok, n = [], 0.0, 0.0, 0.0, 0.0, 0
-    for batch in loader:
-        b = _to_device(batch, device, instructions)
+    for b in ordered_batches(dataset, batch_size, device, instructions):
         b["generator"] = gen
         loss, _ = policy.compute_loss(b)
         losses.append(float(loss) * len(b["task_id"]))
