@@ -59,3 +59,23 @@ def test_drift_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tm
     assert 1 <= len(rows) <= 3 and all(len(r["closed_loop_cm"]) == 2 for r in rows)
     assert main([*args, "--out", str(out)]) == 2
     assert "--overwrite" in capsys.readouterr().err
+
+
+def test_drift_leaves_out_an_episode_the_expert_fails_and_says_so(monkeypatch):
+    import dataclasses
+
+    import biroad.sim
+
+    first, second = eval_episodes("pick_up_plate", "base", 2)
+    real = biroad.sim.run_expert
+
+    def failing_first(task, *, role_config, seed, env=None):
+        result = real(task, role_config=role_config, seed=seed, env=env)
+        return dataclasses.replace(result, success=False) if seed == first else result
+
+    monkeypatch.setattr(biroad.sim, "run_expert", failing_first)
+    replay = _Replay(real("pick_up_plate", role_config="base", seed=second).keyposes, 0.0)
+    with pytest.warns(UserWarning, match=f"seed {first}: the expert fails"):
+        rows = closed_loop_drift(replay, "pick_up_plate", "base", episodes=2)
+    assert {r.seed for r in rows} == {second}
+    assert "pick_up_plate / base: 1 episode(s)" in drift_table(rows)

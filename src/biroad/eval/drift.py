@@ -18,6 +18,7 @@ longer line up with the expert's, so read the rows up to the first divergence.
 
 from __future__ import annotations
 
+import warnings
 from collections import defaultdict
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -49,7 +50,8 @@ def closed_loop_drift(
     policy: Any, task: str, role_config: str, *, episodes: int = 5, max_steps: int = 25
 ) -> list[DriftStep]:
     """Teacher-forced and closed-loop errors of ``policy`` at every step of the first ``episodes``
-    evaluation episodes of ``task`` / ``role_config`` (rows stop where the closed loop or the expert ends)."""
+    evaluation episodes of ``task`` / ``role_config`` (rows stop where the closed loop or the expert ends; an
+    episode the expert itself fails has no path to compare with and is left out with a warning)."""
     import torch
 
     from biroad.data.seeds import eval_episodes
@@ -65,6 +67,10 @@ def closed_loop_drift(
         for seed in eval_episodes(task, role_config, episodes):
             expert = run_expert(task, role_config=role_config, seed=seed, env=expert_env)
             if not expert.success:  # no path to compare with (rare: the evaluation seeds are not filtered)
+                warnings.warn(
+                    f"{task} / {role_config} seed {seed}: the expert fails this episode, so it is not compared",
+                    stacklevel=2,
+                )
                 continue
             seen = [o[C.PROPRIO] for o in expert.observations]
 
@@ -111,8 +117,9 @@ def drift_table(rows: list[DriftStep]) -> str:
         groups[(r.task, r.role_config)][r.step].append(r)
     lines = []
     for (task, rc), steps in groups.items():
-        lines += [f"{task} / {rc}", "", "| step | episodes | teacher-forced | closed loop | arm drift |"]
-        lines.append("|---|---|---|---|---|")
+        n = len({r.seed for rs in steps.values() for r in rs})
+        lines += [f"{task} / {rc}: {n} episode(s)", ""]
+        lines += ["| step | episodes | teacher-forced | closed loop | arm drift |", "|---|---|---|---|---|"]
         for k in sorted(steps):
             rs = steps[k]
             cells = [np.median([max(getattr(r, f)) for r in rs]) for f in DriftStep.DISTANCES]
