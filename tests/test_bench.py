@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from biroad.bench import EXPERIMENTS, FLOW, FLOW_BIROAD, Experiment, run_experiment
 from biroad.eval.results import Results
 
@@ -14,22 +16,25 @@ def test_named_experiments_exist():
     assert EXPERIMENTS["main-flow"].eval_episodes == 50
 
 
+TINY = dict(
+    name="tiny",
+    description="smoke",
+    methods=(FLOW, FLOW_BIROAD),
+    compositions=("2_1",),
+    tasks=("handover",),
+    train_episodes=2,
+    val_episodes=1,
+    eval_episodes=1,
+    preset="debug",
+    steps=2,
+    batch_size=2,
+    val_every=2,
+    image_size=32,
+)
+
+
 def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys):
-    exp = Experiment(
-        name="tiny",
-        description="smoke",
-        methods=(FLOW, FLOW_BIROAD),
-        compositions=("2_1",),
-        tasks=("handover",),
-        train_episodes=2,
-        val_episodes=1,
-        eval_episodes=1,
-        preset="debug",
-        steps=2,
-        batch_size=2,
-        val_every=2,
-        image_size=32,
-    )
+    exp = Experiment(**TINY)
     res = run_experiment(exp, tmp_path, workers=1, progress=True)
     out = capsys.readouterr().out
     assert "| 3DFA |" in out and "| 3DFA + BiRoAD |" in out and "**2:1**" in out
@@ -44,6 +49,24 @@ def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys):
     before = sorted(p.name for p in (folder / "runs" / "3dfa-2_1" / "checkpoints").iterdir())
     run_experiment(exp, tmp_path, workers=1, progress=False)
     assert sorted(p.name for p in (folder / "runs" / "3dfa-2_1" / "checkpoints").iterdir()) == before
+    assert json.loads((folder / "timings.json").read_text())["wall"] >= timings["wall"]
+
+
+def test_trainings_side_by_side_finish_every_run(tmp_path, capsys):
+    exp = Experiment(**TINY)
+    with pytest.raises(ValueError, match="jobs must be a positive"):
+        run_experiment(exp, tmp_path, workers=1, jobs=0)
+    res = run_experiment(exp, tmp_path, workers=1, progress=True, jobs=2)
+    out = capsys.readouterr().out
+    assert "2 trainings, 2 at a time" in out and out.count("   trained 3DFA") == 2
+    folder = tmp_path / "tiny"
+    for key in ("3dfa-2_1", "3dfa-biroad-2_1"):
+        assert json.loads((folder / "runs" / key / "last.json").read_text())["step"] == 2
+    assert res.methods() == ["3DFA", "3DFA + BiRoAD"] and all(r.episodes for r in res.records)
+    timings = json.loads((folder / "timings.json").read_text())
+    assert {"train/3dfa-2_1", "train/3dfa-biroad-2_1", "wall"} <= set(timings)
+    run_experiment(exp, tmp_path, workers=1, progress=True, jobs=2)  # finished: nothing is trained again
+    assert "-- train" not in capsys.readouterr().out
 
 
 def test_every_named_experiment_has_distinct_method_names():

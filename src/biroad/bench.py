@@ -7,7 +7,14 @@ Each experiment writes into ``<root>/<name>/``::
     eval/<method>-<comp>/ its evaluation records and results
     results.json          every method and composition together (the results-file schema)
     report/               summary and per-task tables (Markdown, LaTeX, TSV) and the bar plot
-    timings.json          wall seconds per stage
+    timings.json          seconds per stage, and ``wall``: the whole so far, less than the stages' sum
+                          when trainings run side by side (``jobs``)
+
+Trainings run one after another, or ``jobs`` at a time in separate processes that share the cores
+(``biroad bench NAME --jobs N``). A small model uses a few cores better side by side than through one
+training's threads: on 2 cores, two `cpu`-preset trainings with one thread each make about 1.63 steps/s each,
+one with two threads about 2.9. The thread count changes float rounding, so a run is reproducible for a
+given ``jobs``, not across values of it.
 
 Every stage resumes: collection and evaluation continue where they stopped, a finished training run is
 skipped and an unfinished one resumed. Running the same command again therefore only does what is
@@ -17,6 +24,7 @@ missing, and then prints the tables.
 from __future__ import annotations
 
 import json
+import os
 import re
 import time
 from dataclasses import dataclass, field
@@ -124,6 +132,43 @@ def _slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
 
 
+def _done_steps(run_dir: Path) -> int:
+    last = run_dir / "last.json"
+    return json.loads(last.read_text())["step"] if last.is_file() else 0
+
+
+def _train_job(cfg: dict[str, Any], threads: int) -> float:
+    """One training run in a process of its own (``jobs > 1``); returns its seconds."""
+    import torch
+
+    from biroad.train import TrainConfig, train
+
+    torch.set_num_threads(threads)
+    t0 = time.perf_counter()
+    train(TrainConfig(**cfg), resume=_done_steps(Path(cfg["out"])) > 0)
+    return time.perf_counter() - t0
+
+
+def _train_side_by_side(todo: list, jobs: int, timings: dict[str, float], save_timings, say) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    jobs = min(jobs, len(todo))
+    threads = max(1, cores // jobs)
+    say(f"   {len(todo)} trainings, {jobs} at a time, {threads} thread(s) each")
+    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
+        futures = {
+            pool.submit(_train_job, {**tcfg.__dict__, "progress": False}, threads): (label, key, comp)
+            for label, key, comp, _, tcfg in todo
+        }
+        for fut in as_completed(futures):
+            label, key, comp = futures[fut]
+            timings[f"train/{key}"] = timings.get(f"train/{key}", 0.0) + fut.result()
+            save_timings()
+            say(f"   trained {label} at {comp} in {timings[f'train/{key}'] / 60:.1f} min")
+
+
 def run_experiment(
     exp: Experiment,
     root: str | Path = "bench",
@@ -133,8 +178,10 @@ def run_experiment(
     steps: int | None = None,
     eval_episodes: int | None = None,
     tasks: tuple[str, ...] | None = None,
+    jobs: int = 1,
 ) -> Results:
-    """Run (or resume) ``exp`` under ``root``; returns the combined results and writes the report."""
+    """Run (or resume) ``exp`` under ``root``; returns the combined results and writes the report.
+    ``jobs > 1`` trains that many runs at a time, each in its own process with its share of the cores."""
     from biroad.data import CollectConfig, collect, store_path
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
@@ -143,6 +190,8 @@ def run_experiment(
     from biroad.train.checkpoint import resolve_checkpoint
     from biroad.train.trainer import method_label
 
+    if not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be a positive number of trainings side by side, got {jobs!r}")
     folder = Path(root) / exp.name
     folder.mkdir(parents=True, exist_ok=True)
     tasks = tuple(tasks or exp.tasks or list_tasks())
@@ -150,12 +199,17 @@ def run_experiment(
     n_eval = eval_episodes or exp.eval_episodes
     timings_path = folder / "timings.json"
     timings: dict[str, float] = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
+    wall0, started = timings.get("wall", 0.0), time.perf_counter()
+
+    def save_timings() -> None:
+        timings["wall"] = wall0 + time.perf_counter() - started
+        timings_path.write_text(json.dumps(timings, indent=1))
 
     def timed(key: str, fn):
         t0 = time.perf_counter()
         out = fn()
         timings[key] = timings.get(key, 0.0) + time.perf_counter() - t0
-        timings_path.write_text(json.dumps(timings, indent=1))
+        save_timings()
         return out
 
     say = print if progress else (lambda *a, **k: None)
@@ -177,7 +231,7 @@ def run_experiment(
             progress=progress,
         ),
     )
-    combined = Results(tasks=list(tasks))
+    plans = []  # (label, key, composition, run folder, training config)
     for comp in exp.compositions:
         for spec in exp.methods:
             from biroad.policies import make_policy
@@ -203,47 +257,52 @@ def run_experiment(
             label = method_label(spec.policy, make_policy(spec.policy, "debug", **spec.overrides).config, tcfg)
             key = f"{_slug(label)}-{comp}"
             run_dir = folder / "runs" / key
-            tcfg = TrainConfig(**{**tcfg.__dict__, "out": str(run_dir)})
-            resolved = tcfg.resolved()
-            last = run_dir / "last.json"
-            done_steps = json.loads(last.read_text())["step"] if last.is_file() else 0
-            if done_steps < resolved.steps:
-                say(f"-- train {label} at {comp} ({resolved.steps} steps, {exp.preset} preset)")
-                timed(f"train/{key}", lambda tcfg=tcfg, last=last: train(tcfg, resume=last.is_file()))
-            resolve_checkpoint(run_dir)
-            say(f"-- evaluate {label} at {comp} ({n_eval} + {n_eval} episodes per family)")
-            res = timed(
-                f"eval/{key}",
-                lambda run_dir=run_dir, key=key, label=label, comp=comp: evaluate(
-                    EvalConfig(
-                        checkpoint=str(run_dir),
-                        out=str(folder / "eval" / key),
-                        tasks=tasks,
-                        episodes=n_eval,
-                        workers=workers,
-                        method=label,
-                        composition=comp,
-                        train_seed=exp.seed,
-                        progress=progress,
-                    )
-                ),
-            )
-            for rec in res.records:
-                combined.add(
-                    rec.method,
-                    rec.composition,
-                    rec.task,
-                    rec.role_config,
-                    episodes=list(rec.episodes or []),
-                    train_seed=rec.train_seed,
-                    meta=dict(rec.meta),
+            plans.append((label, key, comp, run_dir, TrainConfig(**{**tcfg.__dict__, "out": str(run_dir)})))
+    todo = [p for p in plans if _done_steps(p[3]) < p[4].resolved().steps]
+    for label, _, comp, _, tcfg in todo:
+        say(f"-- train {label} at {comp} ({tcfg.resolved().steps} steps, {exp.preset} preset)")
+    if jobs > 1 and len(todo) > 1:
+        _train_side_by_side(todo, jobs, timings, save_timings, say)
+    else:
+        for _, key, _, run_dir, tcfg in todo:
+            timed(f"train/{key}", lambda tcfg=tcfg, run_dir=run_dir: train(tcfg, resume=_done_steps(run_dir) > 0))
+    combined = Results(tasks=list(tasks))
+    for label, key, comp, run_dir, _ in plans:
+        resolve_checkpoint(run_dir)
+        say(f"-- evaluate {label} at {comp} ({n_eval} + {n_eval} episodes per family)")
+        res = timed(
+            f"eval/{key}",
+            lambda run_dir=run_dir, key=key, label=label, comp=comp: evaluate(
+                EvalConfig(
+                    checkpoint=str(run_dir),
+                    out=str(folder / "eval" / key),
+                    tasks=tasks,
+                    episodes=n_eval,
+                    workers=workers,
+                    method=label,
+                    composition=comp,
+                    train_seed=exp.seed,
+                    progress=progress,
                 )
+            ),
+        )
+        for rec in res.records:
+            combined.add(
+                rec.method,
+                rec.composition,
+                rec.task,
+                rec.role_config,
+                episodes=list(rec.episodes or []),
+                train_seed=rec.train_seed,
+                meta=dict(rec.meta),
+            )
     combined.save(folder / "results.json", overwrite=True)  # rebuilt from the evaluation records
     write_report(combined, folder / "report")
     say("")
     say(summary_table(combined))
     say(per_task_table(combined))
-    total = sum(v for k, v in timings.items())
-    say(f"wall time so far: {total / 60:.1f} min ({', '.join(f'{k} {v / 60:.1f}' for k, v in timings.items())})")
+    save_timings()
+    stages = ", ".join(f"{k} {v / 60:.1f}" for k, v in timings.items() if k != "wall")
+    say(f"wall time so far: {timings['wall'] / 60:.1f} min ({stages})")
     say(f"report: {folder / 'report'}")
     return combined

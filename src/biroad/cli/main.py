@@ -212,6 +212,7 @@ def _bench(args: argparse.Namespace) -> int:
         steps=args.steps,
         eval_episodes=args.episodes,
         tasks=tuple(args.tasks) if args.tasks else None,
+        jobs=args.jobs,
     )
     return 0
 
@@ -382,6 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("name", choices=sorted(EXPERIMENTS), help="experiment")
     be.add_argument("--root", default="bench", help="results folder (default ./bench)")
     be.add_argument("--workers", type=int, default=2, help="simulator processes (default 2)")
+    be.add_argument(
+        "--jobs", type=int, default=1, help="trainings side by side, each with its share of the cores (default 1)"
+    )
     be.add_argument("--steps", type=int, default=None, help="training steps (default: the experiment's)")
     be.add_argument("--episodes", type=int, default=None, help="evaluation episodes per task and configuration")
     be.add_argument("--tasks", nargs="+", default=None, help="restrict to these tasks")
