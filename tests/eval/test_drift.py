@@ -40,13 +40,26 @@ def test_drift_separates_prediction_error_from_where_the_arms_went(shift):
     for r in rows:
         assert r.teacher_forced_cm == pytest.approx((100 * shift, 100 * shift), abs=1e-6)
         assert r.closed_loop_cm == pytest.approx((100 * shift, 100 * shift), abs=1e-6)
+        assert r.nearest_step == r.step and r.nearest_cm == pytest.approx(100 * shift, abs=1e-6)
     assert rows[0].arm_drift_cm == pytest.approx((0.0, 0.0), abs=1e-6)  # both start at rest
     # the arms go where they are sent: after the first step they are off the expert's path by the shift
     assert rows[1].arm_drift_cm == pytest.approx((100 * shift, 100 * shift), abs=0.3)
     if shift == 0.0:
         assert len(rows) == len(expert.keyposes)  # the replayed expert finishes the episode
     table = drift_table(rows)
-    assert "pick_up_plate / base" in table and f"| k0 | 1 | {100 * shift:.1f} | {100 * shift:.1f} | 0.0 |" in table
+    row0 = f"| k0 | 1 | {100 * shift:.1f} | {100 * shift:.1f} | 0.0 | k0 ({100 * shift:.1f}) |"
+    assert "pick_up_plate / base" in table and row0 in table
+
+
+def test_drift_names_the_expert_step_a_lagging_closed_loop_is_at():
+    seed = eval_episodes("pick_up_plate", "base", 1)[0]
+    expert = run_expert("pick_up_plate", role_config="base", seed=seed)
+    lagging = np.concatenate([expert.keyposes[:1], expert.keyposes])  # repeats the first keypose, then follows
+    rows = closed_loop_drift(_Replay(lagging, 0.0), "pick_up_plate", "base", episodes=1)
+    assert rows[0].nearest_step == 0 and rows[1].nearest_step == 0 and rows[1].nearest_cm == pytest.approx(0, abs=1e-6)
+    assert rows[2].nearest_step == 1  # one step behind the expert from here on
+    k1 = next(line for line in drift_table(rows).splitlines() if line.startswith("| k1 |"))
+    assert k1.endswith("| k0 (0.0) |")
 
 
 def test_drift_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tmp_path, capsys):

@@ -13,13 +13,15 @@ demonstrations, ``biroad collect --perturb``, are for)::
 
 The closed loop uses the evaluation's seeds, noise and step limit, so it is the episode ``biroad eval``
 rolls out. Steps are compared by index: once a closed loop repeats or skips a keypose, its later steps no
-longer line up with the expert's, so read the rows up to the first divergence.
+longer line up with the expert's. Each row therefore also names the expert step whose keypose the closed-loop
+prediction is nearest to (``nearest_step``): where that is not the row's own step, the loop is behind or
+ahead of the expert, and the distance to the nearest keypose says how far off it is in that phase.
 """
 
 from __future__ import annotations
 
 import warnings
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -39,6 +41,8 @@ class DriftStep:
     teacher_forced_cm: tuple[float, float]  # prediction from the expert's observation vs the expert's keypose
     closed_loop_cm: tuple[float, float]  # prediction from the closed loop's observation vs the expert's keypose
     arm_drift_cm: tuple[float, float]  # the closed loop's arm positions vs the expert's, when predicting
+    nearest_step: int = -1  # the expert's step whose keypose position the closed-loop prediction is nearest
+    nearest_cm: float = float("nan")  # and the worse arm's distance to it
 
     DISTANCES = ("teacher_forced_cm", "closed_loop_cm", "arm_drift_cm")
 
@@ -84,6 +88,7 @@ def closed_loop_drift(
             for k, target in enumerate(expert.keyposes):
                 teacher = predict(expert.observations[k], [seen[0]] * policy.nhist + seen[1 : k + 1], k)
                 closed = predict(obs, history, k)
+                to_each = np.linalg.norm(closed[None, :, :3] - expert.keyposes[:, :, :3], axis=-1).max(-1) * 100
                 rows.append(
                     DriftStep(
                         task=task,
@@ -93,6 +98,8 @@ def closed_loop_drift(
                         teacher_forced_cm=_cm(teacher[:, :3] - target[:, :3]),
                         closed_loop_cm=_cm(closed[:, :3] - target[:, :3]),
                         arm_drift_cm=_cm(obs[C.PROPRIO][:, :3] - seen[k][:, :3]),
+                        nearest_step=k if to_each[k] <= to_each.min() else int(to_each.argmin()),  # ties: own
+                        nearest_cm=float(to_each.min()),
                     )
                 )
                 obs, _, terminated, truncated, _ = env.step(closed)
@@ -119,11 +126,21 @@ def drift_table(rows: list[DriftStep]) -> str:
     for (task, rc), steps in groups.items():
         n = len({r.seed for rs in steps.values() for r in rs})
         lines += [f"{task} / {rc}: {n} episode(s)", ""]
-        lines += ["| step | episodes | teacher-forced | closed loop | arm drift |", "|---|---|---|---|---|"]
+        lines += ["| step | episodes | teacher-forced | closed loop | arm drift | closed loop nearest |"]
+        lines.append("|---|---|---|---|---|---|")
         for k in sorted(steps):
             rs = steps[k]
             cells = [np.median([max(getattr(r, f)) for r in rs]) for f in DriftStep.DISTANCES]
-            lines.append(f"| k{k} | {len(rs)} | " + " | ".join(f"{c:.1f}" for c in cells) + " |")
+            near = Counter(r.nearest_step for r in rs).most_common(1)[0][0]
+            near_cm = np.median([r.nearest_cm for r in rs])
+            lines.append(
+                f"| k{k} | {len(rs)} | " + " | ".join(f"{c:.1f}" for c in cells) + f" | k{near} ({near_cm:.1f}) |"
+            )
         lines.append("")
-    lines.append("cells: median over episodes of the worse arm, cm; errors against the expert's keypose at that step")
+    lines.append(
+        "cells: median over episodes of the worse arm, cm; errors against the expert's keypose at that step. "
+        "closed loop nearest: the expert step whose keypose the closed-loop prediction is nearest (most common "
+        "over episodes), and the median distance to it; a row whose nearest step is not its own step repeats "
+        "or skips a keypose"
+    )
     return "\n".join(lines)
