@@ -153,9 +153,9 @@ def test_kill_and_resume_loses_and_duplicates_nothing(pool, tmp_path):
     )
     proc = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, "OMP_NUM_THREADS": "1"})
     manifest = store_path(out, "train") / "manifest" / "zarr.json"
-    deadline = time.time() + 120
+    deadline = time.time() + 900  # a hang guard only: a loaded machine may take minutes to start the workers
     try:
-        while time.time() < deadline:  # kill it in the middle of the training split
+        while time.time() < deadline and proc.poll() is None:  # kill it in the middle of the training split
             if manifest.exists():
                 try:
                     if len(json.loads(manifest.read_text())["attributes"]["episodes"]) >= 5:
@@ -164,7 +164,7 @@ def test_kill_and_resume_loses_and_duplicates_nothing(pool, tmp_path):
                     pass
             time.sleep(0.02)
         else:
-            pytest.fail("the collection did not get going")
+            pytest.fail(f"the collection did not get going (exit code {proc.poll()})")
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
     finally:
