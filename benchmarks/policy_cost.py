@@ -79,11 +79,11 @@ def step_accounting(policy, batch) -> dict:
         ops = 0
 
         def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-            OpCounter.ops += not func.is_view
+            self.ops += not func.is_view
             return func(*args, **(kwargs or {}))
 
-    counter = FlopCounterMode(display=False)
-    with counter, OpCounter(), torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+    counter, ops = FlopCounterMode(display=False), OpCounter()
+    with counter, ops, torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
         loss, _ = policy.compute_loss(batch)
         loss.backward()
     policy.zero_grad(set_to_none=True)
@@ -91,7 +91,7 @@ def step_accounting(policy, batch) -> dict:
     # modules are named by class when the top module's forward is not the entry point
     biroad = sum(sum(c.values()) for k, c in counter.get_flop_counts().items() if k in ("BiRoAD", "PairedMLP"))
     held = sum(saved.values()) + 16 * n
-    return {"flops": counter.get_total_flops(), "biroad_flops": biroad, "held": held, "ops": OpCounter.ops}
+    return {"flops": counter.get_total_flops(), "biroad_flops": biroad, "held": held, "ops": ops.ops}
 
 
 def memory_child(preset: str, biroad: bool, b: int, threads: int, steps: int) -> None:

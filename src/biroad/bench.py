@@ -27,7 +27,7 @@ import json
 import os
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -137,15 +137,15 @@ def _done_steps(run_dir: Path) -> int:
     return json.loads(last.read_text())["step"] if last.is_file() else 0
 
 
-def _train_job(cfg: dict[str, Any], threads: int) -> float:
+def _train_job(cfg: Any, threads: int) -> float:
     """One training run in a process of its own (``jobs > 1``); returns its seconds."""
     import torch
 
-    from biroad.train import TrainConfig, train
+    from biroad.train import train
 
     torch.set_num_threads(threads)
     t0 = time.perf_counter()
-    train(TrainConfig(**cfg), resume=_done_steps(Path(cfg["out"])) > 0)
+    train(cfg, resume=_done_steps(Path(cfg.out)) > 0)
     return time.perf_counter() - t0
 
 
@@ -159,7 +159,7 @@ def _train_side_by_side(todo: list, jobs: int, timings: dict[str, float], save_t
     say(f"   {len(todo)} trainings, {jobs} at a time, {threads} thread(s) each")
     with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
         futures = {
-            pool.submit(_train_job, {**tcfg.__dict__, "progress": False}, threads): (label, key, comp)
+            pool.submit(_train_job, replace(tcfg, progress=False), threads): (label, key, comp)
             for label, key, comp, _, tcfg in todo
         }
         for fut in as_completed(futures):
@@ -257,10 +257,14 @@ def run_experiment(
             label = method_label(spec.policy, make_policy(spec.policy, "debug", **spec.overrides).config, tcfg)
             key = f"{_slug(label)}-{comp}"
             run_dir = folder / "runs" / key
-            plans.append((label, key, comp, run_dir, TrainConfig(**{**tcfg.__dict__, "out": str(run_dir)})))
-    todo = [p for p in plans if _done_steps(p[3]) < p[4].resolved().steps]
-    for label, _, comp, _, tcfg in todo:
-        say(f"-- train {label} at {comp} ({tcfg.resolved().steps} steps, {exp.preset} preset)")
+            plans.append((label, key, comp, run_dir, replace(tcfg, out=str(run_dir))))
+    todo = []
+    for plan in plans:
+        label, _, comp, run_dir, tcfg = plan
+        total = tcfg.resolved().steps
+        if _done_steps(run_dir) < total:
+            say(f"-- train {label} at {comp} ({total} steps, {exp.preset} preset)")
+            todo.append(plan)
     if jobs > 1 and len(todo) > 1:
         _train_side_by_side(todo, jobs, timings, save_timings, say)
     else:
