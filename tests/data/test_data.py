@@ -127,6 +127,24 @@ def test_tiny_collection_round_trips(pool):
     assert (train.read("step", rows) == np.arange(n)).all()
 
 
+def test_a_longer_history_holds_the_same_states_further_back(pool, tmp_path):
+    collect(tiny_config(tmp_path, tasks=("handover",), train_episodes=1, splits=("train",), nhist=5), progress=False)
+    long, short = open_dataset(store_path(tmp_path, "train")), open_dataset(store_path(pool, "train"))
+    assert long.settings.nhist == 5 and short.settings.nhist == 3
+    n = int(long.episodes()[0, 4])
+    assert tuple(short.episodes()[0, :3]) == tuple(long.episodes()[0, :3])  # the same episode (handover, base)
+    a, b = long.read("proprio", slice(0, n)), short.read("proprio", slice(0, n))
+    np.testing.assert_array_equal(a[:, -3:], b)  # the newest three are the short history
+    np.testing.assert_array_equal(a[3, :2], a[0, :2])  # before the first keypose: the first state, repeated
+    np.testing.assert_array_equal(a[4, 0], a[0, -1])
+    np.testing.assert_array_equal(a[n - 1, 0], a[n - 5, -1])
+    with pytest.raises(StoreError, match="nhist: store has 5, asked for 3"):
+        collect(tiny_config(tmp_path, tasks=("handover",), train_episodes=1, splits=("train",)), progress=False)
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match="nhist .* integer >= 1"):
+            tiny_config(tmp_path, nhist=bad)
+
+
 @pytest.mark.slow
 def test_same_arrays_whatever_the_worker_count(pool, tmp_path):
     collect(tiny_config(tmp_path / "w2", workers=2), progress=False)

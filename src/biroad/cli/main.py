@@ -59,6 +59,7 @@ def _collect(args: argparse.Namespace) -> int:
         val_episodes=args.val_episodes,
         cameras=tuple(args.cameras),
         image_size=args.image_size,
+        nhist=args.nhist,
         workers=args.workers,
         splits=tuple(args.splits),
         perturb=args.perturb,
@@ -280,13 +281,20 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--val-episodes", type=int, default=10, help="validation episodes per task and configuration")
     col.add_argument("--cameras", nargs="+", default=list(DEFAULT_CAMERAS), choices=CAMERAS, help="cameras")
     col.add_argument("--image-size", type=int, default=128, help="image side in pixels (default 128)")
+    col.add_argument(
+        "--nhist",
+        type=int,
+        default=3,
+        help="keyposes of proprioception history per row (default 3, as 3DFA); a policy trained on the store "
+        "uses the same",
+    )
     col.add_argument("--splits", nargs="+", default=["train", "val"], choices=("train", "val"))
     col.add_argument(
         "--perturb",
         type=float,
         default=0.0,
         metavar="METRES",
-        help="recovery demonstrations (DART): send arms that hold nothing, or a door, lid or drawer, to their "
+        help="recovery demonstrations (DART): send arms that hold nothing (open), or a door, lid or drawer, to their "
         "keyposes displaced by this much noise (std per axis, m; e.g. 0.015) and label with the expert's keyposes; "
         "training split only (default 0: clean)",
     )

@@ -55,6 +55,8 @@ class CollectConfig:
     splits: tuple[str, ...] = (TRAIN, VAL)
 
     def __post_init__(self) -> None:
+        if isinstance(self.nhist, bool) or not isinstance(self.nhist, int) or self.nhist < 1:
+            raise ValueError(f"nhist is a number of keyposes and must be an integer >= 1 (e.g. 3), got {self.nhist!r}")
         if not self.perturb >= 0:
             raise ValueError(f"perturb is a noise scale in metres and must be >= 0 (e.g. 0.015), got {self.perturb}")
 
