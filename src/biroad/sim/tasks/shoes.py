@@ -156,15 +156,17 @@ class TakeShoesOutOfBox(Task):
             turn = b_rot @ rot_x(-angle) @ b_rot.T
             return hinge + b_rot @ rot_x(-angle) @ ridge, turn @ pinch
 
+        # A keypose's gripper command acts once the arm is there (``biroad.sim.executor``), so a grasp or a
+        # release is the keypose that reaches the place, as RLBench's keyposes are: 16 keyposes, leaving 9 of
+        # the evaluation's 25 for a policy's retries.
         home = view.rest_pose(1, True)
         p0, g0 = tab_grip(0.0)
         yield np.stack([keypose_row(p0 + [0.0, 0.0, 0.10], g0, True), home])
-        yield np.stack([keypose_row(p0, g0, True), home])
-        yield np.stack([keypose_row(p0, g0, False), home])
+        yield np.stack([keypose_row(p0, g0, False), home])  # to the ridge, and close
         for angle in OPEN_ANGLES:
             p, g = tab_grip(float(angle))
-            yield np.stack([keypose_row(p, g, False), home])
-        yield np.stack([keypose_row(p, g, True), home])  # let go: the lid falls open against its stop
+            # at the last angle, let go: the lid falls open against its stop
+            yield np.stack([keypose_row(p, g, angle == OPEN_ANGLES[-1]), home])
         park = keypose_row([0.40, 0.50, 1.10], top_down(0.0), True)
 
         down = top_down(yaw + np.pi / 2)  # fingers across the shoe
@@ -178,10 +180,8 @@ class TakeShoesOutOfBox(Task):
             grasp = shoe + [0.0, 0.0, SHOE[2] - 0.015]
             above = grasp + [0.0, 0.0, 0.10]
             yield np.stack([park, keypose_row(above, down, True)])
-            yield np.stack([park, keypose_row(grasp, down, True)])
-            yield np.stack([park, keypose_row(grasp, down, False)])
+            yield np.stack([park, keypose_row(grasp, down, False)])  # down to the shoe, and close
             yield np.stack([park, keypose_row(above, down, False)])
             low = drop + [0.0, 0.0, SHOE[2] + 0.015 + (SHOE[2] - 0.015)]
             yield np.stack([park, keypose_row(low + [0.0, 0.0, 0.08], down, False)])  # over the spot, then down
-            yield np.stack([park, keypose_row(low, down, False)])
-            yield np.stack([park, keypose_row(low, down, True)])
+            yield np.stack([park, keypose_row(low, down, True)])  # and let go
