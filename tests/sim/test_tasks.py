@@ -15,6 +15,7 @@ from biroad.sim.geometry import mat_to_quat, mirror_pos, mirror_quat
 TASKS = sim.list_tasks()
 CASES = [(t, c) for t in TASKS for c in C.ROLE_CONFIGS]
 EXPERT_SEEDS = (0, 1, 2)
+RETRY_ROOM = 8  # keyposes of the evaluation's limit that no expert needs
 
 
 def test_part_one_tasks_are_registered():
@@ -83,6 +84,9 @@ def test_expert_succeeds_without_warnings(task, cfg):
         result = sim.run_expert(task, role_config=cfg, seed=seed, env=env)
         assert result.success, (seed, result.failure_reason, result.detail)
         assert result.keyposes.shape == (result.steps, 2, 8)
+        # the evaluation's keypose limit leaves a policy room for retries (the shoebox's 22 keyposes left 3, and
+        # its closed-loop successes took 22-25)
+        assert result.steps <= C.DEFAULT_MAX_STEPS - RETRY_ROOM, (seed, result.steps)
         assert env.sim.warnings() == {}, env.sim.warnings()
     again = sim.run_expert(task, role_config=cfg, seed=EXPERT_SEEDS[-1], env=env)
     np.testing.assert_array_equal(again.keyposes, result.keyposes)  # the same seed, the same episode
