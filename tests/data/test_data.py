@@ -29,7 +29,7 @@ from biroad.data import (
     swap_arms,
 )
 from biroad.data.seeds import SEED_RANGES, split_of_seed
-from biroad.data.store import row_arrays
+from biroad.data.store import StoreSettings, row_arrays
 from biroad.sim import constants as C
 from biroad.sim.env import episode_rng
 
@@ -232,6 +232,20 @@ def test_collect_refuses_other_settings_and_bad_arguments(pool, tmp_path):
     with pytest.raises(StoreError, match="not a biroad store"):
         collect(tiny_config(tmp_path / "other", splits=("train",)), progress=False)
     assert (tmp_path / "other" / "train.zarr" / "notes.txt").read_text() == "mine"  # untouched
+
+
+def test_a_changed_expert_is_never_mixed_into_a_store(pool, monkeypatch):
+    settings = open_dataset(store_path(pool, "train")).settings
+    assert settings.experts == (1, 1)
+    assert settings.to_json()["experts"] == {"handover": 1, "pick_up_plate": 1}
+    old = settings.to_json()
+    del old["experts"]  # stores written before the field hold every task's first expert
+    assert StoreSettings.from_json(old) == settings
+    monkeypatch.setattr(sim.get_task("handover"), "expert_version", 2)
+    with pytest.raises(StoreError, match=r"handover expert: store has version 1, asked for version 2 \(the task has"):
+        collect(tiny_config(pool), progress=False)
+    with pytest.raises(ValueError, match="one version per task"):
+        StoreSettings(split="train", tasks=("handover",), cameras=("front",), image_size=32, nhist=3, experts=(1, 2))
 
 
 def test_recovery_demonstrations_displace_free_arms_and_articulated_holds_and_keep_the_expert_labels(tmp_path):

@@ -81,6 +81,18 @@ def test_never_overwrites_and_refuses_other_settings(tiny_store, tmp_path):
         train(cfg(tiny_store, tmp_path / "new", steps=2), resume=True)
 
 
+def test_refuses_a_validation_store_collected_otherwise(tiny_store, tmp_path, monkeypatch):
+    from biroad import sim
+    from biroad.data import CollectConfig, collect
+
+    monkeypatch.setattr(sim.get_task("handover"), "expert_version", 2)  # as if the task had changed since
+    val = CollectConfig(tasks=("handover",), out=tmp_path, val_episodes=1, image_size=32, splits=("val",))
+    collect(val, progress=False)
+    with pytest.raises(ValueError, match="the handover expert: store has version 2, the training store has version 1"):
+        train(cfg(tiny_store, tmp_path / "r", val=str(store_path(tmp_path, "val"))))
+    assert not (tmp_path / "r").exists()
+
+
 def test_checkpoint_round_trip_and_mismatch_refusal(tiny_store, tmp_path):
     run = train(cfg(tiny_store, tmp_path / "r", steps=2))
     ckpt = resolve_checkpoint(run)

@@ -144,10 +144,17 @@ def _collect_split(
 ) -> tuple[int, int, int]:
     target = cfg.episodes_for(split)
     perturb = cfg.perturb_for(split)
-    settings = StoreSettings(
-        split=split, tasks=cfg.tasks, cameras=cfg.cameras, image_size=cfg.image_size, nhist=cfg.nhist, perturb=perturb
-    )
     from biroad.sim import get_task
+
+    settings = StoreSettings(
+        split=split,
+        tasks=cfg.tasks,
+        cameras=cfg.cameras,
+        image_size=cfg.image_size,
+        nhist=cfg.nhist,
+        perturb=perturb,
+        experts=tuple(get_task(t).expert_version for t in cfg.tasks),
+    )
 
     meta = {
         "instructions": {t: get_task(t).instruction for t in cfg.tasks},

@@ -51,10 +51,18 @@ class StoreSettings:
     image_size: int
     nhist: int  # proprioception history per row (3DFA: 3)
     perturb: float = 0.0  # m: the expert's recovery perturbations (``run_expert``); 0 = clean demonstrations
+    experts: tuple[int, ...] = ()  # ``Task.expert_version`` of each task; () = 1 for every task
+
+    def __post_init__(self) -> None:
+        if not self.experts:
+            object.__setattr__(self, "experts", (1,) * len(self.tasks))
+        elif len(self.experts) != len(self.tasks):
+            raise ValueError(f"experts: one version per task expected ({len(self.tasks)}), got {self.experts}")
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
         d["tasks"], d["cameras"] = list(self.tasks), list(self.cameras)
+        d["experts"] = dict(zip(self.tasks, self.experts, strict=True))
         return d
 
     @classmethod
@@ -66,11 +74,24 @@ class StoreSettings:
             image_size=int(d["image_size"]),
             nhist=int(d["nhist"]),
             perturb=float(d.get("perturb", 0.0)),  # stores written before the field are clean
+            # stores written before the field hold every task's first expert
+            experts=tuple(int(d.get("experts", {}).get(t, 1)) for t in d["tasks"]),
         )
 
-    def differences(self, other: StoreSettings) -> list[str]:
+    def differences(
+        self, other: StoreSettings, ignore: tuple[str, ...] = (), other_name: str = "asked for"
+    ) -> list[str]:
+        """What differs from ``other``, one phrase per setting (the fields in ``ignore`` left out)."""
         a, b = self.to_json(), other.to_json()
-        return [f"{k}: store has {a[k]!r}, asked for {b[k]!r}" for k in a if a[k] != b[k]]
+        skip = {"experts", *ignore}
+        out = [f"{k}: store has {a[k]!r}, {other_name} {b[k]!r}" for k in a if k not in skip and a[k] != b[k]]
+        if a["tasks"] == b["tasks"] and "experts" not in ignore:
+            out += [
+                f"the {t} expert: store has version {v}, {other_name} version {b['experts'][t]} (the task has changed)"
+                for t, v in a["experts"].items()
+                if v != b["experts"][t]
+            ]
+        return out
 
 
 def row_arrays(s: StoreSettings) -> dict[str, tuple[tuple[int, ...], np.dtype]]:

@@ -336,6 +336,12 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
         vstore = open_dataset(cfg.val, check_values=rank == 0)
         if tuple(vstore.tasks) != tuple(store.tasks):
             raise ValueError(f"the validation store holds tasks {vstore.tasks}, the training store {store.tasks}")
+        diff = vstore.settings.differences(store.settings, ("split", "perturb"), "the training store has")
+        if diff:
+            raise ValueError(
+                f"the validation store {cfg.val} was collected otherwise than the training store {cfg.data} "
+                f"({'; '.join(diff)}); collect both with the same settings and code"
+            )
         val_set = whole_store_dataset(vstore, tasks)
 
     torch.manual_seed(cfg.seed + rank)

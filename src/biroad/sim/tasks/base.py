@@ -94,6 +94,9 @@ class Task(ABC):
     graspables: ClassVar[tuple[str, ...]] = ()  # bodies a gripper can attach
     state_bodies: ClassVar[tuple[str, ...]] = ()  # bodies whose poses form the privileged state
     state_joints: ClassVar[tuple[str, ...]] = ()  # object joints whose positions join the state
+    # Raise it when a change to the task makes its expert give other episodes: a demonstration store records
+    # the versions it was collected with and refuses to grow with others.
+    expert_version: ClassVar[int] = 1
 
     @abstractmethod
     def build(self, spec: mujoco.MjSpec, *, mirrored: bool) -> None: ...

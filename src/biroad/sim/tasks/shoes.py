@@ -49,6 +49,7 @@ class TakeShoesOutOfBox(Task):
     graspables = (LID, *SHOES)
     state_bodies = (BOX, LID, *SHOES)
     state_joints = (HINGE,)
+    expert_version = 2  # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22)
 
     def build(self, spec: mujoco.MjSpec, *, mirrored: bool) -> None:
         # The base box has its hinge at local +y; the mirrored box at -y (the hinge side decides the roles).
