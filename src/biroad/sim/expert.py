@@ -63,12 +63,12 @@ def run_expert(
         perturb: recovery demonstrations (DART, Laskey et al. 2017), in metres. When > 0, an arm is sent to
             its keypose displaced by noise ``N(0, perturb^2)`` per axis, clipped at ``2 perturb``, if it neither
             grasps nor releases at this keypose and either holds nothing with an open gripper (a closed, empty one
-            pushes: displacing it breaks a push) or holds a part that moves on a hinge
-            or slide (a door, a lid, a drawer: the joint takes up the displacement); an arm holding a free
-            object is never displaced (the object's placement is what the task checks). The keypose recorded
-            (the label) stays the expert's, so the next observation shows the arm, and maybe a door, off the
-            expert's path, and the keypose chosen from it leads back: what a policy whose own steps land a
-            little off needs to have seen. The noise comes from the seed (deterministic).
+            pushes: displacing it breaks a push) or holds a part that moves on a hinge or slide (a door, a lid,
+            a drawer: the joint takes up the displacement); an arm holding a free object is never displaced (the
+            object's placement is what the task checks). The keypose recorded (the label) stays the expert's, so
+            the next observation shows the arm, and maybe a door, off the expert's path, and the keypose chosen
+            from it leads back: what a policy whose own steps land a little off needs to have seen. The noise
+            comes from the seed (deterministic).
     """
     if perturb < 0:
         raise ValueError(f"perturb is a distance in metres and must be >= 0, got {perturb}")
