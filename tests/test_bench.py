@@ -6,7 +6,9 @@ import json
 
 import pytest
 
+from biroad import sim
 from biroad.bench import EXPERIMENTS, FLOW, FLOW_BIROAD, Experiment, run_experiment
+from biroad.data import StoreError
 from biroad.eval.results import Results
 
 
@@ -33,7 +35,7 @@ TINY = dict(
 )
 
 
-def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys):
+def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys, monkeypatch):
     exp = Experiment(**TINY)
     res = run_experiment(exp, tmp_path, workers=1, progress=True)
     out = capsys.readouterr().out
@@ -50,6 +52,12 @@ def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys):
     run_experiment(exp, tmp_path, workers=1, progress=False)
     assert sorted(p.name for p in (folder / "runs" / "3dfa-2_1" / "checkpoints").iterdir()) == before
     assert json.loads((folder / "timings.json").read_text())["wall"] >= timings["wall"]
+    # a task changed since: the pool is refused with the way out, and nothing under the folder is touched
+    results = (folder / "results.json").read_bytes()
+    monkeypatch.setattr(sim.get_task("handover"), "expert_version", 2)
+    with pytest.raises(StoreError, match=r"handover expert: store has version 1.*another results folder \(--root"):
+        run_experiment(exp, tmp_path, workers=1, progress=False)
+    assert (folder / "results.json").read_bytes() == results
 
 
 def test_trainings_side_by_side_finish_every_run(tmp_path, capsys):

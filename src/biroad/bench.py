@@ -182,7 +182,7 @@ def run_experiment(
 ) -> Results:
     """Run (or resume) ``exp`` under ``root``; returns the combined results and writes the report.
     ``jobs > 1`` trains that many runs at a time, each in its own process with its share of the cores."""
-    from biroad.data import CollectConfig, collect, store_path
+    from biroad.data import CollectConfig, StoreError, collect, store_path
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
     from biroad.sim import list_tasks
@@ -216,21 +216,22 @@ def run_experiment(
     say(f"== {exp.name}: {exp.description}")
     say(f"   tasks {', '.join(tasks)}; results under {folder}")
     data = folder / "data"
-    timed(
-        "collect",
-        lambda: collect(
-            CollectConfig(
-                tasks=tasks,
-                out=data,
-                train_episodes=exp.train_episodes,
-                val_episodes=exp.val_episodes,
-                image_size=exp.image_size,
-                workers=workers,
-                perturb=exp.perturb,
-            ),
-            progress=progress,
-        ),
+    pool = CollectConfig(
+        tasks=tasks,
+        out=data,
+        train_episodes=exp.train_episodes,
+        val_episodes=exp.val_episodes,
+        image_size=exp.image_size,
+        workers=workers,
+        perturb=exp.perturb,
     )
+    try:
+        timed("collect", lambda: collect(pool, progress=progress))
+    except StoreError as err:
+        raise StoreError(
+            f"{err}. The experiment's pool under {folder} no longer matches this code: run the experiment under "
+            "another results folder (--root NEW); the runs and results already under this one stay as they are"
+        ) from err
     plans = []  # (label, key, composition, run folder, training config)
     for comp in exp.compositions:
         for spec in exp.methods:
