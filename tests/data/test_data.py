@@ -299,6 +299,35 @@ def _copy(pool: Path, tmp: Path) -> Path:
     return dst
 
 
+def test_pushers_are_displaced_only_when_asked_by_a_fraction_of_the_noise(tmp_path):
+    kw = {"role_config": C.BASE, "seed": 100_000, "perturb": 0.01}
+    plain = sim.run_expert("lift_laptop", **kw)
+    pushed = sim.run_expert("lift_laptop", push_scale=0.5, **kw)
+    assert plain.success and pushed.success
+    closed = pushed.keyposes[..., C.KEYPOSE_DIM - 1] < 0.5  # the laptop's pusher is closed and holds nothing
+    was_closed = np.concatenate([np.zeros((1, 2), dtype=bool), closed[:-1]])
+
+    def moved(r):
+        return np.abs(r.executed - r.keyposes)[..., :3].max(-1)
+
+    assert (moved(plain)[closed] == 0).all()
+    steady = closed & was_closed
+    assert (moved(pushed)[steady] > 0).any() and moved(pushed)[steady].max() <= 0.5 * 2 * 0.01 + 1e-12
+    np.testing.assert_array_equal(moved(pushed)[~closed], moved(plain)[~closed])  # the others: the same noise
+    with pytest.raises(ValueError, match="push_scale"):
+        sim.run_expert("lift_laptop", push_scale=2.0, **kw)
+    with pytest.raises(ValueError, match="push_scale"):
+        tiny_config(tmp_path, perturb=0.01, push_scale=-0.1)
+    # the store records it; only a perturbed (training) split is pushed
+    collect(
+        tiny_config(tmp_path, tasks=("lift_laptop",), train_episodes=1, perturb=0.01, push_scale=0.5), progress=False
+    )
+    assert open_dataset(store_path(tmp_path, "train")).settings.push_scale == 0.5
+    assert open_dataset(store_path(tmp_path, "val")).settings.push_scale == 0.0
+    with pytest.raises(StoreError, match="push_scale: store has 0.5, asked for 0.0"):
+        collect(tiny_config(tmp_path, tasks=("lift_laptop",), train_episodes=1, perturb=0.01), progress=False)
+
+
 def test_open_dataset_reports_damage_precisely(pool, tmp_path):
     import zarr
 

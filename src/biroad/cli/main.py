@@ -63,6 +63,7 @@ def _collect(args: argparse.Namespace) -> int:
         workers=args.workers,
         splits=tuple(args.splits),
         perturb=args.perturb,
+        push_scale=args.push_scale,
     )
     report = collect(cfg, progress=not args.no_progress)
     for split in cfg.splits:
@@ -297,6 +298,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="recovery demonstrations (DART): send arms that hold nothing (open), or a door, lid or drawer, to their "
         "keyposes displaced by this much noise (std per axis, m; e.g. 0.015) and label with the expert's keyposes; "
         "training split only (default 0: clean)",
+    )
+    col.add_argument(
+        "--push-scale",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="with --perturb, displace closed, empty grippers (pushers) too, by this fraction of the noise (e.g. "
+        "0.33; default 0: not displaced)",
     )
     col.add_argument("--no-progress", action="store_true", help="no progress bar")
     col.set_defaults(func=_collect)

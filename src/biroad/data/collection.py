@@ -52,6 +52,7 @@ class CollectConfig:
     nhist: int = DEFAULT_NHIST
     workers: int = 1  # simulator processes (one per core)
     perturb: float = 0.0  # m: recovery demonstrations (``biroad.sim.run_expert``), training split only
+    push_scale: float = 0.0  # pushers (closed, empty grippers) displaced by this fraction of ``perturb``
     splits: tuple[str, ...] = (TRAIN, VAL)
 
     def __post_init__(self) -> None:
@@ -59,6 +60,10 @@ class CollectConfig:
             raise ValueError(f"nhist is a number of keyposes and must be an integer >= 1 (e.g. 3), got {self.nhist!r}")
         if not self.perturb >= 0:
             raise ValueError(f"perturb is a noise scale in metres and must be >= 0 (e.g. 0.015), got {self.perturb}")
+        if not 0 <= self.push_scale <= 1:
+            raise ValueError(
+                f"push_scale is a fraction of perturb and must be in [0, 1] (e.g. 0.33), got {self.push_scale}"
+            )
 
     def episodes_for(self, split: str) -> int:
         return self.train_episodes if split == TRAIN else self.val_episodes
@@ -109,7 +114,14 @@ def episode_rows(result: Any, nhist: int) -> dict[str, np.ndarray]:
 
 
 def run_episode_job(
-    task: str, role_config: str, seed: int, cameras: tuple[str, ...], image_size: int, nhist: int, perturb: float = 0.0
+    task: str,
+    role_config: str,
+    seed: int,
+    cameras: tuple[str, ...],
+    image_size: int,
+    nhist: int,
+    perturb: float = 0.0,
+    push_scale: float = 0.0,
 ) -> tuple[bool, Any]:
     """``(True, rows)`` for a successful expert episode, ``(False, reason)`` otherwise."""
     from biroad.sim import make, run_expert
@@ -117,7 +129,9 @@ def run_episode_job(
     key = (task, role_config, cameras, image_size)
     if key not in _ENVS:
         _ENVS[key] = make(task, role_config=role_config, cameras=cameras, image_size=image_size, point_cloud=False)
-    result = run_expert(task, role_config=role_config, seed=seed, env=_ENVS[key], perturb=perturb)
+    result = run_expert(
+        task, role_config=role_config, seed=seed, env=_ENVS[key], perturb=perturb, push_scale=push_scale
+    )
     if not result.success:
         return False, f"{result.failure_reason}: {result.detail}" if result.detail else str(result.failure_reason)
     return True, episode_rows(result, nhist)
@@ -153,6 +167,7 @@ def _collect_split(
         image_size=cfg.image_size,
         nhist=cfg.nhist,
         perturb=perturb,
+        push_scale=cfg.push_scale if perturb > 0 else 0.0,
         experts=tuple(get_task(t).expert_version for t in cfg.tasks),
     )
 
@@ -188,7 +203,16 @@ def _collect_split(
         if seed >= rng.stop:
             raise RuntimeError(f"{split}: the seed range of {cfg.tasks[s[0]]}/{ROLE_CONFIGS[s[1]]} is exhausted")
         next_seed[s] = seed + 1
-        job = (cfg.tasks[s[0]], ROLE_CONFIGS[s[1]], seed, cfg.cameras, cfg.image_size, cfg.nhist, perturb)
+        job = (
+            cfg.tasks[s[0]],
+            ROLE_CONFIGS[s[1]],
+            seed,
+            cfg.cameras,
+            cfg.image_size,
+            cfg.nhist,
+            perturb,
+            settings.push_scale,
+        )
         outstanding[s].append((seed, submit(run_episode_job, *job)))
 
     bar = None

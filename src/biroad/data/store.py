@@ -52,6 +52,7 @@ class StoreSettings:
     nhist: int  # proprioception history per row (3DFA: 3)
     perturb: float = 0.0  # m: the expert's recovery perturbations (``run_expert``); 0 = clean demonstrations
     experts: tuple[int, ...] = ()  # ``Task.expert_version`` of each task; () = 1 for every task
+    push_scale: float = 0.0  # pushers displaced by this fraction of ``perturb`` (``run_expert``)
 
     def __post_init__(self) -> None:
         if not self.experts:
@@ -76,6 +77,7 @@ class StoreSettings:
             perturb=float(d.get("perturb", 0.0)),  # stores written before the field are clean
             # stores written before the field hold every task's first expert
             experts=tuple(int(d.get("experts", {}).get(t, 1)) for t in d["tasks"]),
+            push_scale=float(d.get("push_scale", 0.0)),
         )
 
     def differences(

@@ -53,6 +53,7 @@ def run_expert(
     image_size: int = C.DEFAULT_IMAGE_SIZE,
     env: BimanualEnv | None = None,
     perturb: float = 0.0,
+    push_scale: float = 0.0,
 ) -> ExpertResult:
     """Run the scripted expert of ``task`` on episode ``(role_config, seed)``.
 
@@ -69,9 +70,14 @@ def run_expert(
             the next observation shows the arm, and maybe a door, off the expert's path, and the keypose chosen
             from it leads back: what a policy whose own steps land a little off needs to have seen. The noise
             comes from the seed (deterministic).
+        push_scale: displace closed, empty grippers (pushers) too, by this fraction of the same noise (e.g.
+            1/3: sigma ``perturb / 3``, clipped at ``2 perturb / 3``); 0 leaves them on the expert's path.
+            Pushes are sensitive: at 1 the plate's presser fails 71% of seeds, at 1/3 25%.
     """
     if perturb < 0:
         raise ValueError(f"perturb is a distance in metres and must be >= 0, got {perturb}")
+    if not 0 <= push_scale <= 1:
+        raise ValueError(f"push_scale is a fraction of perturb and must be in [0, 1], got {push_scale}")
     own = env is None
     if env is None:
         env = BimanualEnv(task, role_config=role_config, cameras=cameras, image_size=image_size)
@@ -99,10 +105,11 @@ def run_expert(
             if perturb > 0:
                 steady = is_open == was_open  # not grasping, not releasing at this keypose
                 holds_part = np.array([sim.grasp.holds_articulated(arm) for arm in (0, 1)])
-                displace = steady & (is_open | holds_part)
+                pusher = ~is_open & np.array([sim.grasp.holding[arm] is None for arm in (0, 1)])
+                scale = np.where(is_open | holds_part, 1.0, np.where(pusher, push_scale, 0.0)) * steady
                 shift = np.clip(noise.normal(0.0, perturb, size=(2, 3)), -2 * perturb, 2 * perturb)
                 sent = action.copy()
-                sent[:, :3] += shift * displace[:, None]
+                sent[:, :3] += shift * scale[:, None]
             was_open = is_open
             executed.append(sent)
             obs, _, terminated, truncated, info = env.step(sent)
