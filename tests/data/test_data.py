@@ -318,6 +318,8 @@ def test_pushers_are_displaced_only_when_asked_by_a_fraction_of_the_noise(tmp_pa
         sim.run_expert("lift_laptop", push_scale=2.0, **kw)
     with pytest.raises(ValueError, match="push_scale"):
         tiny_config(tmp_path, perturb=0.01, push_scale=-0.1)
+    with pytest.raises(ValueError, match="give perturb too"):
+        tiny_config(tmp_path, push_scale=0.3)
     # the store records it; only a perturbed (training) split is pushed
     collect(
         tiny_config(tmp_path, tasks=("lift_laptop",), train_episodes=1, perturb=0.01, push_scale=0.5), progress=False

@@ -64,6 +64,8 @@ class CollectConfig:
             raise ValueError(
                 f"push_scale is a fraction of perturb and must be in [0, 1] (e.g. 0.33), got {self.push_scale}"
             )
+        if self.push_scale > 0 and self.perturb == 0:
+            raise ValueError("push_scale scales the recovery noise: give perturb too (e.g. --perturb 0.015)")
 
     def episodes_for(self, split: str) -> int:
         return self.train_episodes if split == TRAIN else self.val_episodes
