@@ -43,3 +43,12 @@ def test_report_errors_are_clear(tmp_path, capsys):
     bad.write_text("{")
     assert main(["report", str(bad)]) == 2
     assert "not valid JSON" in capsys.readouterr().err
+
+
+def test_collect_passes_its_recovery_options(tmp_path, capsys):
+    out = str(tmp_path / "pool")
+    assert main(["collect", "--tasks", "handover", "--out", out, "--push-scale", "0.3"]) == 2
+    assert "give perturb too" in capsys.readouterr().err
+    assert main(["collect", "--tasks", "handover", "--out", out, "--nhist", "0"]) == 2
+    assert "nhist is a number of keyposes" in capsys.readouterr().err
+    assert not (tmp_path / "pool").exists()  # refused before anything is written
