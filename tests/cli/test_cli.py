@@ -52,3 +52,13 @@ def test_collect_passes_its_recovery_options(tmp_path, capsys):
     assert main(["collect", "--tasks", "handover", "--out", out, "--nhist", "0"]) == 2
     assert "nhist is a number of keyposes" in capsys.readouterr().err
     assert not (tmp_path / "pool").exists()  # refused before anything is written
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path):
+    path = paper_results(outcomes=True).save(tmp_path / "results.json")
+    exe = [sys.executable, "-m", "biroad", "report", str(path)]
+    proc = subprocess.Popen(exe, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before the first table is printed (as with `| head` finishing)
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 1
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
