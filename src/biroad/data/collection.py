@@ -70,9 +70,10 @@ class CollectConfig:
     def episodes_for(self, split: str) -> int:
         return self.train_episodes if split == TRAIN else self.val_episodes
 
-    def perturb_for(self, split: str) -> float:
-        """Validation measures the clean keyposes, so only the training split is perturbed."""
-        return self.perturb if split == TRAIN else 0.0
+    def recovery_for(self, split: str) -> tuple[float, float]:
+        """``(perturb, push_scale)`` of a split: validation measures the clean keyposes, so only the training
+        split is perturbed."""
+        return (self.perturb, self.push_scale) if split == TRAIN else (0.0, 0.0)
 
 
 @dataclass
@@ -115,28 +116,20 @@ def episode_rows(result: Any, nhist: int) -> dict[str, np.ndarray]:
     }
 
 
-def run_episode_job(
-    task: str,
-    role_config: str,
-    seed: int,
-    cameras: tuple[str, ...],
-    image_size: int,
-    nhist: int,
-    perturb: float = 0.0,
-    push_scale: float = 0.0,
-) -> tuple[bool, Any]:
-    """``(True, rows)`` for a successful expert episode, ``(False, reason)`` otherwise."""
+def run_episode_job(task: str, role_config: str, seed: int, settings: StoreSettings) -> tuple[bool, Any]:
+    """``(True, rows)`` for a successful expert episode recorded as ``settings`` say, ``(False, reason)``
+    otherwise."""
     from biroad.sim import make, run_expert
 
-    key = (task, role_config, cameras, image_size)
+    s = settings
+    key = (task, role_config, s.cameras, s.image_size)
     if key not in _ENVS:
-        _ENVS[key] = make(task, role_config=role_config, cameras=cameras, image_size=image_size, point_cloud=False)
-    result = run_expert(
-        task, role_config=role_config, seed=seed, env=_ENVS[key], perturb=perturb, push_scale=push_scale
-    )
+        _ENVS[key] = make(task, role_config=role_config, cameras=s.cameras, image_size=s.image_size, point_cloud=False)
+    env = _ENVS[key]
+    result = run_expert(task, role_config=role_config, seed=seed, env=env, perturb=s.perturb, push_scale=s.push_scale)
     if not result.success:
         return False, f"{result.failure_reason}: {result.detail}" if result.detail else str(result.failure_reason)
-    return True, episode_rows(result, nhist)
+    return True, episode_rows(result, s.nhist)
 
 
 class _Inline:
@@ -159,7 +152,7 @@ def _collect_split(
     cfg: CollectConfig, split: str, submit: Callable[..., Future | _Inline], progress: bool
 ) -> tuple[int, int, int]:
     target = cfg.episodes_for(split)
-    perturb = cfg.perturb_for(split)
+    perturb, push_scale = cfg.recovery_for(split)
     from biroad.sim import get_task
 
     settings = StoreSettings(
@@ -169,7 +162,7 @@ def _collect_split(
         image_size=cfg.image_size,
         nhist=cfg.nhist,
         perturb=perturb,
-        push_scale=cfg.push_scale if perturb > 0 else 0.0,
+        push_scale=push_scale,
         experts=tuple(get_task(t).expert_version for t in cfg.tasks),
     )
 
@@ -205,17 +198,8 @@ def _collect_split(
         if seed >= rng.stop:
             raise RuntimeError(f"{split}: the seed range of {cfg.tasks[s[0]]}/{ROLE_CONFIGS[s[1]]} is exhausted")
         next_seed[s] = seed + 1
-        job = (
-            cfg.tasks[s[0]],
-            ROLE_CONFIGS[s[1]],
-            seed,
-            cfg.cameras,
-            cfg.image_size,
-            cfg.nhist,
-            perturb,
-            settings.push_scale,
-        )
-        outstanding[s].append((seed, submit(run_episode_job, *job)))
+        job = submit(run_episode_job, cfg.tasks[s[0]], ROLE_CONFIGS[s[1]], seed, settings)
+        outstanding[s].append((seed, job))
 
     bar = None
     if progress:
