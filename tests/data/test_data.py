@@ -314,6 +314,20 @@ def test_pushers_are_displaced_only_when_asked_by_a_fraction_of_the_noise(tmp_pa
     steady = closed & was_closed
     assert (moved(pushed)[steady] > 0).any() and moved(pushed)[steady].max() <= 0.5 * 2 * 0.01 + 1e-12
     np.testing.assert_array_equal(moved(pushed)[~closed], moved(plain)[~closed])  # the others: the same noise
+    # a gripper already pressing on something stays on the expert's path (the plate's presser holds it tipped)
+    pressed = sim.run_expert("pick_up_plate", push_scale=0.5, **kw)
+    env = sim.BimanualEnv("pick_up_plate", role_config=C.BASE)
+    env.reset(seed=100_000)
+    touching = []
+    for sent in pressed.executed:  # replaying what the arms were sent gives the same physics
+        touching.append([env.sim.cell.touches_anything(arm) for arm in (0, 1)])
+        env.step(sent)
+    env.close()
+    touching = np.array(touching)
+    closed = pressed.keyposes[..., C.KEYPOSE_DIM - 1] < 0.5
+    steady = closed & np.concatenate([np.zeros((1, 2), dtype=bool), closed[:-1]])
+    assert (moved(pressed)[steady & touching] == 0).all() and (steady & touching).any()
+    assert (moved(pressed)[steady & ~touching] > 0).any()  # on its way, it is displaced
     with pytest.raises(ValueError, match="push_scale"):
         sim.run_expert("lift_laptop", push_scale=2.0, **kw)
     with pytest.raises(ValueError, match="push_scale"):

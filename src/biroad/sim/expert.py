@@ -70,9 +70,11 @@ def run_expert(
             the next observation shows the arm, and maybe a door, off the expert's path, and the keypose chosen
             from it leads back: what a policy whose own steps land a little off needs to have seen. The noise
             comes from the seed (deterministic).
-        push_scale: displace closed, empty grippers (pushers) too, by this fraction of the same noise (e.g.
-            1/3: sigma ``perturb / 3``, clipped at ``2 perturb / 3``); 0 leaves them on the expert's path.
-            Pushes are sensitive: at 1 the plate's presser fails 71% of seeds, at 1/3 25%.
+        push_scale: displace closed, empty grippers that touch nothing (a pusher on its way to a push, or to
+            the start of one) too, by this fraction of the same noise (e.g. 1/3: sigma ``perturb / 3``, clipped
+            at ``2 perturb / 3``); a gripper already pushing or pressing on something stays on the expert's path.
+            0 leaves every closed, empty gripper on it. Pushes are sensitive: at 1/3 the plate's expert fails 2
+            of 24 seeds (at 1, 12 of 24).
     """
     if perturb < 0:
         raise ValueError(f"perturb is a distance in metres and must be >= 0, got {perturb}")
@@ -105,7 +107,10 @@ def run_expert(
             if perturb > 0:
                 steady = is_open == was_open  # not grasping, not releasing at this keypose
                 holds_part = np.array([sim.grasp.holds_articulated(arm) for arm in (0, 1)])
-                pusher = ~is_open & np.array([sim.grasp.holding[arm] is None for arm in (0, 1)])
+                # a closed, empty gripper on its way (touching nothing): not yet pushing or pressing
+                pusher = ~is_open & np.array(
+                    [sim.grasp.holding[arm] is None and not sim.cell.touches_anything(arm) for arm in (0, 1)]
+                )
                 scale = np.where(is_open | holds_part, 1.0, np.where(pusher, push_scale, 0.0)) * steady
                 shift = np.clip(noise.normal(0.0, perturb, size=(2, 3)), -2 * perturb, 2 * perturb)
                 sent = action.copy()

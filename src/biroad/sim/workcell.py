@@ -193,6 +193,17 @@ class Workcell:
         """Distance between the finger pads (m), 0 to 0.08."""
         return float(self.data.qpos[self.arms[arm].finger_qpos].sum())
 
+    def touches_anything(self, arm: int) -> bool:
+        """Whether any body of ``arm`` is in contact with a body that is not its own (an object, the table, the
+        other arm)."""
+        d, body = self.data, self.model.geom_bodyid
+        mine = self.arms[arm].arm_bodies
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if (int(body[c.geom1]) in mine) != (int(body[c.geom2]) in mine):
+                return True
+        return False
+
     def proprio(self, gripper_open: np.ndarray) -> np.ndarray:
         """Current end-effector state ``(2, 8)``: TCP xyz, quaternion xyzw, commanded gripper open."""
         out = np.zeros((2, C.KEYPOSE_DIM))
