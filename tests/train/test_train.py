@@ -93,6 +93,23 @@ def test_refuses_a_validation_store_collected_otherwise(tiny_store, tmp_path, mo
     assert not (tmp_path / "r").exists()
 
 
+def test_a_pool_recorded_with_recovery_trains_with_its_own_clean_validation_split(tmp_path):
+    from biroad.data import CollectConfig, collect
+
+    pool = CollectConfig(
+        tasks=("handover",),
+        out=tmp_path / "pool",
+        train_episodes=3,
+        val_episodes=1,
+        image_size=32,
+        perturb=0.01,
+        push_scale=0.5,
+    )
+    collect(pool, progress=False)  # the training split is displaced, the validation split is not
+    run = train(cfg(tmp_path / "pool", tmp_path / "r", steps=2))
+    assert (run / "last.json").is_file() and (run / "best.json").is_file()  # validated on the clean split
+
+
 def test_checkpoint_round_trip_and_mismatch_refusal(tiny_store, tmp_path):
     run = train(cfg(tiny_store, tmp_path / "r", steps=2))
     ckpt = resolve_checkpoint(run)

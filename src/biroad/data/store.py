@@ -54,6 +54,9 @@ class StoreSettings:
     experts: tuple[int, ...] = ()  # ``Task.expert_version`` of each task; () = 1 for every task
     push_scale: float = 0.0  # pushers displaced by this fraction of ``perturb`` (``run_expert``)
 
+    # how the expert was displaced while recording (the training split only): the splits of one pool differ here
+    RECOVERY = ("perturb", "push_scale")
+
     def __post_init__(self) -> None:
         if not self.experts:
             object.__setattr__(self, "experts", (1,) * len(self.tasks))

@@ -28,6 +28,7 @@ from torch import nn
 
 from biroad._progress import progress_bar
 from biroad.data import KeyposeDataset, open_dataset
+from biroad.data.store import StoreSettings
 from biroad.policies.base import Policy, config_to_dict, get_policy
 from biroad.train.checkpoint import (
     CheckpointError,
@@ -336,7 +337,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
         vstore = open_dataset(cfg.val, check_values=rank == 0)
         if tuple(vstore.tasks) != tuple(store.tasks):
             raise ValueError(f"the validation store holds tasks {vstore.tasks}, the training store {store.tasks}")
-        diff = vstore.settings.differences(store.settings, ("split", "perturb"), "the training store has")
+        diff = vstore.settings.differences(store.settings, ("split", *StoreSettings.RECOVERY), "the training store has")
         if diff:
             raise ValueError(
                 f"the validation store {cfg.val} was collected otherwise than the training store {cfg.data} "
