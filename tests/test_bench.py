@@ -8,7 +8,7 @@ import pytest
 
 from biroad import sim
 from biroad.bench import EXPERIMENTS, FLOW, FLOW_BIROAD, Experiment, run_experiment
-from biroad.data import StoreError
+from biroad.data import StoreError, open_dataset
 from biroad.eval.results import Results
 
 
@@ -32,6 +32,8 @@ TINY = dict(
     batch_size=2,
     val_every=2,
     image_size=32,
+    perturb=0.01,
+    push_scale=0.5,
 )
 
 
@@ -47,6 +49,8 @@ def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys, monkeypatch)
     assert (folder / "report" / "summary.md").is_file() and (folder / "report" / "per_task.png").is_file()
     timings = json.loads((folder / "timings.json").read_text())
     assert {"collect", "train/3dfa-2_1", "eval/3dfa-biroad-2_1"} <= set(timings)
+    train_pool = open_dataset(folder / "data" / "train.zarr").settings
+    assert (train_pool.perturb, train_pool.push_scale) == (0.01, 0.5)  # the experiment's recovery settings
     # a second run only renders: nothing is trained or evaluated again
     before = sorted(p.name for p in (folder / "runs" / "3dfa-2_1" / "checkpoints").iterdir())
     run_experiment(exp, tmp_path, workers=1, progress=False)

@@ -56,6 +56,7 @@ class Experiment:
     train_episodes: int = 95  # collected per task and configuration
     val_episodes: int = 10
     perturb: float = 0.0  # m: recovery demonstrations in the training pool (``biroad collect --perturb``)
+    push_scale: float = 0.0  # pushers on their way displaced too, by this fraction (``biroad collect --push-scale``)
     eval_episodes: int = 50  # per task and configuration
     preset: str = "cpu"
     steps: int | None = None  # None: the preset's default
@@ -224,6 +225,7 @@ def run_experiment(
         image_size=exp.image_size,
         workers=workers,
         perturb=exp.perturb,
+        push_scale=exp.push_scale,
     )
     try:
         timed("collect", lambda: collect(pool, progress=progress))
