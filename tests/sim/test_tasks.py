@@ -137,19 +137,3 @@ def test_reversed_distribution_mirrors_base_distribution(task):
     spread = max(yb.std(), 0.01)
     assert abs(yb.mean() - yr.mean()) < 0.6 * spread + 0.01
     assert not np.allclose(yb, yr)  # the streams are independent, not copies
-
-
-@pytest.mark.parametrize("cfg", C.ROLE_CONFIGS)
-def test_the_shoebox_expert_puts_the_shoes_on_the_visible_mat(cfg):
-    from biroad.sim.tasks import shoes
-
-    env = sim.make("take_shoes_out_of_box", role_config=cfg, cameras=())
-    for seed in EXPERT_SEEDS:
-        assert sim.run_expert("take_shoes_out_of_box", role_config=cfg, seed=seed, env=env).success
-        view = env.sim.view
-        (mx, my, _), (hx, hy, _) = shoes.MAT
-        for name in shoes.SHOES:
-            local = view.body_mat(shoes.BOX).T @ (view.body_pos(name) - view.body_pos(shoes.BOX))
-            # the shoe lies along the mat (its long side along the box's x), its centre on it: the opening fingers
-            # sometimes drag the first shoe up to 5 cm towards the box as the taker leaves for the second
-            assert abs(local[0] - mx) <= hx - shoes.SHOE[0] and abs(local[1] - my) <= hy, (seed, local)

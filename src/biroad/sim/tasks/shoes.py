@@ -33,9 +33,6 @@ RIDGE = (0.03, 0.003, 0.012)  # half sizes of the grip ridge standing on the lid
 SHOE = np.array([0.07, 0.025, 0.022])  # shoe half sizes: 14 x 5 x 4.4 cm
 SHOE_Y = 0.04  # shoes lie at box y = -+0.04
 OPEN_ANGLES = np.radians([30, 60, 90, 104])
-DROP_Y = WID / 2 + 0.13  # the shoes go down 13 cm beyond the box's wall opposite the hinge (box frame: -y)
-DROP_X = (0.07, -0.09)
-MAT = ((-0.01, -DROP_Y, 0.0015), (0.17, 0.055, 0.0015))  # a visual mat under the drop spots: centre, half size
 
 # Randomisation of the base configuration (base frame).
 BOX_X = (0.46, 0.56)
@@ -52,9 +49,7 @@ class TakeShoesOutOfBox(Task):
     graspables = (LID, *SHOES)
     state_bodies = (BOX, LID, *SHOES)
     state_joints = (HINGE,)
-    # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22)
-    # 3: the shoes go onto a mat 2 cm further from the box (a policy that fell short put them on the wall)
-    expert_version = 3
+    expert_version = 2  # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22)
 
     def build(self, spec: mujoco.MjSpec, *, mirrored: bool) -> None:
         # The base box has its hinge at local +y; the mirrored box at -y (the hinge side decides the roles).
@@ -67,8 +62,6 @@ class TakeShoesOutOfBox(Task):
             panel(box, f"shoebox/end{side:+d}", (side * (lx - t), 0, HGT / 2), (t, wy, HGT / 2), card)
             panel(box, f"shoebox/side{side:+d}", (0, side * (wy - t), HGT / 2), (lx, t, HGT / 2), card)
         spec.add_exclude(bodyname1="world", bodyname2=BOX)
-        (mx, my, mz), mat_half = MAT
-        decor(box, mujoco.mjtGeom.mjGEOM_BOX, mat_half, (mx, s * my, mz), (0.45, 0.7, 0.45, 1.0))  # where shoes go
         # the lid: its frame on the hinge line (the top of the +y wall), the panel spanning towards -y
         lid = box.add_body(name=LID, pos=[0, s * wy, HGT])
         lid.mass = 0.15
@@ -178,7 +171,10 @@ class TakeShoesOutOfBox(Task):
         park = keypose_row([0.40, 0.50, 1.10], top_down(0.0), True)
 
         down = top_down(yaw + np.pi / 2)  # fingers across the shoe
-        drops = [b_pos + b_rot @ np.array([x, -DROP_Y, 0.0]) for x in DROP_X]
+        drops = [
+            b_pos + b_rot @ np.array([0.07, -(WID / 2 + 0.11), 0.0]),
+            b_pos + b_rot @ np.array([-0.09, -(WID / 2 + 0.11), 0.0]),
+        ]
         # the shoe nearer the taker first
         for name, drop in zip(sorted(SHOES, key=lambda n: self._local(view, view.body_pos(n))[1]), drops, strict=True):
             shoe = view.body_pos(name)
