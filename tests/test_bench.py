@@ -16,6 +16,7 @@ def test_named_experiments_exist():
     assert {"quick", "main-flow"} <= set(EXPERIMENTS)
     assert EXPERIMENTS["main-flow"].compositions == ("50_50", "95_5")
     assert EXPERIMENTS["main-flow"].eval_episodes == 50
+    assert (EXPERIMENTS["main-flow"].perturb, EXPERIMENTS["main-flow"].push_scale) == (0.015, 1 / 3)
 
 
 TINY = dict(

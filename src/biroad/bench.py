@@ -69,6 +69,9 @@ class Experiment:
 # Recovery demonstrations (``biroad collect --perturb``) for the experiments trained at the cpu preset's full
 # budget: at 6,000 steps on eight families they lift the flow actor's mean success from 22% to 56% (README).
 RECOVERY = 0.015
+# Pushers on their way displaced by a third of that noise (``biroad collect --push-scale``): lift_laptop's base
+# goes from 0-6% (4 of 5 models) to 56% and 68% (two models, eight families, README).
+PUSH = 1 / 3
 
 FLOW = MethodSpec()
 FLOW_BIROAD = MethodSpec(overrides={"biroad": "biroad", "biroad_placement": "full", "biroad_mode": "residual"})
@@ -102,6 +105,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             FLOW_BIROAD,
         ),
         perturb=RECOVERY,
+        push_scale=PUSH,
         compositions=("95_5",),
     ),
     "data-baselines": Experiment(
@@ -116,6 +120,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             FLOW_BIROAD,
         ),
         perturb=RECOVERY,
+        push_scale=PUSH,
         compositions=("95_5",),
     ),
     "main-flow": Experiment(
@@ -124,6 +129,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         "50 + 50 evaluation episodes per family (the paper's main comparison for 3DFA)",
         methods=(FLOW, FLOW_BIROAD),
         perturb=RECOVERY,
+        push_scale=PUSH,
         compositions=("50_50", "95_5"),
     ),
 }
