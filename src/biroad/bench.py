@@ -70,7 +70,7 @@ class Experiment:
 # budget: at 6,000 steps on eight families they lift the flow actor's mean success from 22% to 56% (README).
 RECOVERY = 0.015
 # Pushers on their way displaced by a third of that noise (``biroad collect --push-scale``): lift_laptop's base
-# goes from 0-6% (4 of 5 models) to 56% and 68% (two models, eight families, README).
+# goes from 0-6% (4 of 5 models) to 56-84% (three models, eight families; mean 52% -> 64% paired, README).
 PUSH = 1 / 3
 
 FLOW = MethodSpec()
