@@ -10,7 +10,7 @@ import torch
 
 from biroad.cli.main import main
 from biroad.data import eval_episodes
-from biroad.eval.drift import closed_loop_drift, drift_table
+from biroad.eval.drift import closed_loop_drift, drift_table, expert_handoff, handoff_table
 from biroad.sim import run_expert
 
 
@@ -92,3 +92,46 @@ def test_drift_leaves_out_an_episode_the_expert_fails_and_says_so(monkeypatch):
         rows = closed_loop_drift(replay, "pick_up_plate", "base", episodes=2)
     assert {r.seed for r in rows} == {second}
     assert "pick_up_plate / base: 1 episode(s)" in drift_table(rows)
+
+
+class _Stay:
+    """Commands each arm to stay where it is, gripper as it is: a policy that never does anything."""
+
+    cameras, image_size, nhist = ("front",), 32, 3
+
+    def predict(self, batch, generator=None):
+        return batch["proprio"][:, -1].clone()
+
+
+def test_handoff_succeeds_only_once_the_expert_has_played_every_keypose_a_policy_cannot():
+    seeds = [int(s) for s in eval_episodes("pick_up_plate", "base", 2)]
+    n = len(run_expert("pick_up_plate", role_config="base", seed=seeds[0]).keyposes)
+    ks = [0, n - 1, n, n + 5]
+    rows = expert_handoff(_Stay(), "pick_up_plate", "base", expert_steps=ks, episodes=2)
+    assert [r.expert_steps for r in rows] == ks and all(list(r.seeds) == seeds for r in rows)
+    by_k = {r.expert_steps: r.successes for r in rows}
+    # the policy that stays put finishes nothing: only the expert's last keypose completes the task
+    assert by_k[0] == (False, False) and by_k[n - 1] == (False, False)
+    assert by_k[n] == (True, True) and by_k[n + 5] == (True, True)  # past its length: the whole expert
+    assert expert_handoff(_Stay(), "pick_up_plate", "base", expert_steps=ks, episodes=2) == rows  # deterministic
+    table = handoff_table(rows)
+    assert f"| {n} | 2 / 2 (100%) |" in table and "| 0 | 0 / 2 (0%) |" in table
+
+
+@pytest.mark.parametrize("ks", [[], [-1], [2, 2]])
+def test_handoff_refuses_expert_steps_that_are_not_distinct_counts(ks):
+    with pytest.raises(ValueError, match="distinct keypose counts"):
+        expert_handoff(_Stay(), "pick_up_plate", "base", expert_steps=ks, episodes=1)
+
+
+def test_handoff_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tmp_path, capsys):
+    out = tmp_path / "handoff.json"
+    args = ["handoff", str(tiny_run), "--tasks", "handover", "--configs", "base", "--episodes", "1"]
+    assert main([*args, "--expert-steps", "0", "99", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "handover: success when the expert plays the first k keyposes" in table
+    assert "| 99 | 1 / 1 (100%) |" in table  # the whole expert
+    rows = json.loads(out.read_text())
+    assert [r["expert_steps"] for r in rows] == [0, 99] and rows[1]["successes"] == [True]
+    assert main([*args, "--expert-steps", "0", "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err

@@ -202,6 +202,25 @@ def _drift(args: argparse.Namespace) -> int:
     return 0
 
 
+def _handoff(args: argparse.Namespace) -> int:
+    from biroad.eval.drift import expert_handoff, handoff_table
+    from biroad.train.checkpoint import load_policy
+
+    write = _rows_out(args)
+    policy = load_policy(args.checkpoint).eval()
+    rows = [
+        r
+        for task in args.tasks
+        for rc in args.configs
+        for r in expert_handoff(
+            policy, task, rc, expert_steps=args.expert_steps, episodes=args.episodes, max_steps=args.max_steps
+        )
+    ]
+    print(handoff_table(rows))
+    write(rows)
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from biroad.bench import EXPERIMENTS, run_experiment
 
@@ -390,6 +409,24 @@ def build_parser() -> argparse.ArgumentParser:
     dr.add_argument("--out", default=None, help="also write the per-step rows as JSON here")
     dr.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     dr.set_defaults(func=_drift)
+
+    ho = sub.add_parser(
+        "handoff",
+        help="success of a checkpoint when the expert plays the first k keyposes of each episode",
+        description="Roll evaluation episodes out with the scripted expert playing the first k keyposes and the "
+        "policy the rest, for each k of --expert-steps: success jumps at the keypose the policy cannot play.",
+    )
+    ho.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
+    ho.add_argument("--tasks", nargs="+", required=True, help="task names")
+    ho.add_argument("--configs", nargs="+", default=list(ROLE_CONFIGS), choices=ROLE_CONFIGS)
+    ho.add_argument(
+        "--expert-steps", nargs="+", type=int, required=True, metavar="K", help="keyposes the expert plays, e.g. 0 4 8"
+    )
+    ho.add_argument("--episodes", type=int, default=20, help="evaluation episodes per task and configuration")
+    ho.add_argument("--max-steps", type=int, default=25)
+    ho.add_argument("--out", default=None, help="also write the rows as JSON here")
+    ho.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    ho.set_defaults(func=_handoff)
 
     from biroad.bench import EXPERIMENTS
 

@@ -11,6 +11,13 @@ demonstrations, ``biroad collect --perturb``, are for)::
     rows = closed_loop_drift(load_policy("runs/x"), "take_tray_out_of_oven", "base", episodes=5)
     print(drift_table(rows))
 
+``expert_handoff`` asks the other question, where it fails: the scripted expert plays the first ``k`` keyposes of
+an evaluation episode and the policy the rest, for several ``k``. Success jumps at the keypose the policy cannot
+do itself (``biroad handoff``)::
+
+    rows = expert_handoff(load_policy("runs/x"), "take_shoes_out_of_box", "base", expert_steps=[0, 8, 9, 11])
+    print(handoff_table(rows))
+
 The closed loop uses the evaluation's seeds, noise and step limit, so it is the episode ``biroad eval``
 rolls out. Steps are compared by index: once a closed loop repeats or skips a keypose, its later steps no
 longer line up with the expert's. Each row therefore also names the expert step whose keypose the closed-loop
@@ -22,12 +29,13 @@ from __future__ import annotations
 
 import warnings
 from collections import Counter, defaultdict
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["DriftStep", "closed_loop_drift", "drift_table"]
+__all__ = ["DriftStep", "Handoff", "closed_loop_drift", "drift_table", "expert_handoff", "handoff_table"]
 
 
 @dataclass(frozen=True)
@@ -50,39 +58,140 @@ class DriftStep:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class Handoff:
+    """The episodes of one task and configuration in which the expert played the first ``expert_steps``
+    keyposes (or all of its own, when it has fewer) and the policy the rest."""
+
+    task: str
+    role_config: str
+    expert_steps: int
+    seeds: tuple[int, ...]
+    successes: tuple[bool, ...]  # per seed
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _predictor(policy: Any, instruction: str, seed: int):
+    import torch
+
+    from biroad.eval.rollout import policy_batch
+
+    def predict(obs: dict, history: list, step: int) -> np.ndarray:
+        gen = torch.Generator().manual_seed(seed * 1000 + step)  # as the evaluation
+        batch = policy_batch(obs, history, instruction, policy.nhist)
+        return policy.predict(batch, generator=gen)[0].double().numpy()
+
+    return predict
+
+
+def _expert_paths(task: str, role_config: str, episodes: int, env: Any):
+    """The expert's run of each of the first ``episodes`` evaluation episodes it succeeds in; those it fails
+    have no path to follow and are left out with a warning (rare: the evaluation seeds are not filtered)."""
+    from biroad import sim
+    from biroad.data.seeds import eval_episodes
+
+    for seed in eval_episodes(task, role_config, episodes):
+        expert = sim.run_expert(task, role_config=role_config, seed=seed, env=env)
+        if expert.success:
+            yield int(seed), expert
+        else:
+            warnings.warn(
+                f"{task} / {role_config} seed {seed}: the expert fails this episode, so it is not compared",
+                stacklevel=3,
+            )
+
+
+def _envs(policy: Any, task: str, role_config: str, max_steps: int) -> tuple[Any, Any]:
+    """The evaluation's environment (its step limit) and one for the expert (the expert's own limit)."""
+    from biroad.sim import make
+
+    kw = {"role_config": role_config, "cameras": policy.cameras, "image_size": policy.image_size, "point_cloud": False}
+    return make(task, max_steps=max_steps, **kw), make(task, **kw)
+
+
+def expert_handoff(
+    policy: Any,
+    task: str,
+    role_config: str,
+    *,
+    expert_steps: Sequence[int],
+    episodes: int = 20,
+    max_steps: int = 25,
+) -> list[Handoff]:
+    """Success of ``policy`` on the first ``episodes`` evaluation episodes of ``task`` / ``role_config`` when
+    the scripted expert plays each episode's first ``k`` keyposes, for each ``k`` of ``expert_steps``; the
+    policy plays on from the state the expert left, with its history, up to ``max_steps`` keyposes in all
+    (the evaluation's seeds, flow noise and step limit). ``k = 0`` is the evaluation itself; a ``k`` at or
+    past the expert's length replays the whole expert."""
+    from biroad.sim import constants as C
+
+    ks = [int(k) for k in expert_steps]
+    if not ks or any(k < 0 for k in ks) or len(set(ks)) != len(ks):
+        raise ValueError(f"expert_steps must be distinct keypose counts >= 0, e.g. [0, 4, 8]; got {list(expert_steps)}")
+    env, expert_env = _envs(policy, task, role_config, max_steps)
+    runs: dict[int, list[tuple[int, bool]]] = {k: [] for k in ks}
+    try:
+        for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
+            predict = _predictor(policy, expert.instruction, seed)
+            for k in ks:
+                obs, info = env.reset(seed=seed)
+                history = [obs[C.PROPRIO]] * policy.nhist
+                for step in range(max_steps):
+                    action = expert.keyposes[step] if step < k and step < len(expert.keyposes) else None
+                    if action is None:
+                        action = predict(obs, history, step)
+                    obs, _, terminated, truncated, info = env.step(action)
+                    history.append(obs[C.PROPRIO])
+                    if terminated or truncated:
+                        break
+                runs[k].append((seed, bool(info["success"])))
+    finally:
+        env.close()
+        expert_env.close()
+    return [Handoff(task, role_config, k, tuple(s for s, _ in runs[k]), tuple(ok for _, ok in runs[k])) for k in ks]
+
+
+def handoff_table(rows: list[Handoff]) -> str:
+    """A Markdown table per task: successes per number of expert keyposes (rows) and configuration."""
+    by_task: dict[str, dict[tuple[int, str], Handoff]] = defaultdict(dict)
+    for r in rows:
+        by_task[r.task][(r.expert_steps, r.role_config)] = r
+    lines = []
+    for task, cells in by_task.items():
+        configs = list(dict.fromkeys(rc for _, rc in cells))
+        lines += [f"{task}: success when the expert plays the first k keyposes and the policy the rest", ""]
+        lines += ["| k | " + " | ".join(configs) + " |", "|---|" + "---|" * len(configs)]
+        for k in sorted({k for k, _ in cells}):
+            out = []
+            for rc in configs:
+                r = cells.get((k, rc))
+                n = len(r.seeds) if r else 0
+                out.append(f"{sum(r.successes)} / {n} ({100 * sum(r.successes) / n:.0f}%)" if n else "-")
+            lines.append(f"| {k} | " + " | ".join(out) + " |")
+        lines.append("")
+    lines.append(
+        "k = 0 is the evaluation itself; success that jumps between two k is the keypose the policy cannot play "
+        "from the expert's state"
+    )
+    return "\n".join(lines)
+
+
 def closed_loop_drift(
     policy: Any, task: str, role_config: str, *, episodes: int = 5, max_steps: int = 25
 ) -> list[DriftStep]:
     """Teacher-forced and closed-loop errors of ``policy`` at every step of the first ``episodes``
     evaluation episodes of ``task`` / ``role_config`` (rows stop where the closed loop or the expert ends; an
     episode the expert itself fails has no path to compare with and is left out with a warning)."""
-    import torch
-
-    from biroad.data.seeds import eval_episodes
-    from biroad.eval.rollout import policy_batch
     from biroad.sim import constants as C
-    from biroad.sim import make, run_expert
 
-    kw = {"role_config": role_config, "cameras": policy.cameras, "image_size": policy.image_size, "point_cloud": False}
-    env = make(task, max_steps=max_steps, **kw)
-    expert_env = make(task, **kw)  # the expert's own step limit
+    env, expert_env = _envs(policy, task, role_config, max_steps)
     rows: list[DriftStep] = []
     try:
-        for seed in eval_episodes(task, role_config, episodes):
-            expert = run_expert(task, role_config=role_config, seed=seed, env=expert_env)
-            if not expert.success:  # no path to compare with (rare: the evaluation seeds are not filtered)
-                warnings.warn(
-                    f"{task} / {role_config} seed {seed}: the expert fails this episode, so it is not compared",
-                    stacklevel=2,
-                )
-                continue
+        for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
             seen = [o[C.PROPRIO] for o in expert.observations]
-
-            def predict(obs: dict, history: list, step: int, seed: int = seed, instr: str = expert.instruction):
-                gen = torch.Generator().manual_seed(seed * 1000 + step)  # as the evaluation
-                batch = policy_batch(obs, history, instr, policy.nhist)
-                return policy.predict(batch, generator=gen)[0].double().numpy()
-
+            predict = _predictor(policy, expert.instruction, seed)
             obs, _ = env.reset(seed=seed)
             history = [obs[C.PROPRIO]] * policy.nhist
             for k, target in enumerate(expert.keyposes):
