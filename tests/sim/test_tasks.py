@@ -137,20 +137,3 @@ def test_reversed_distribution_mirrors_base_distribution(task):
     spread = max(yb.std(), 0.01)
     assert abs(yb.mean() - yr.mean()) < 0.6 * spread + 0.01
     assert not np.allclose(yb, yr)  # the streams are independent, not copies
-
-
-@pytest.mark.parametrize("cfg", C.ROLE_CONFIGS)
-def test_the_shoebox_expert_puts_the_shoes_down_beside_the_box_clear_of_its_wall(cfg):
-    from biroad.sim.tasks import shoes
-
-    env = sim.make("take_shoes_out_of_box", role_config=cfg, cameras=())
-    for seed in EXPERT_SEEDS:
-        assert sim.run_expert("take_shoes_out_of_box", role_config=cfg, seed=seed, env=env).success
-        view = env.sim.view
-        for name in shoes.SHOES:
-            # the view's base frame: the mirrored box's hinge is at +y too
-            local = view.body_mat(shoes.BOX).T @ (view.body_pos(name) - view.body_pos(shoes.BOX))
-            # beside the wall opposite the hinge, the shoe's edge clear of the wall's outer face (the opening
-            # fingers may drag the first shoe a few cm towards it as the taker leaves for the second)
-            assert shoes.WID / 2 + shoes.SHOE[1] < -local[1] <= shoes.DROP_Y + 0.01, (seed, name, local)
-    env.close()

@@ -33,8 +33,6 @@ RIDGE = (0.03, 0.003, 0.012)  # half sizes of the grip ridge standing on the lid
 SHOE = np.array([0.07, 0.025, 0.022])  # shoe half sizes: 14 x 5 x 4.4 cm
 SHOE_Y = 0.04  # shoes lie at box y = -+0.04
 OPEN_ANGLES = np.radians([30, 60, 90, 104])
-DROP_Y = WID / 2 + 0.06  # the shoes go down beside the wall opposite the hinge (box frame: -y), 3.5 cm clear of it
-DROP_X = (0.07, -0.09)
 
 # Randomisation of the base configuration (base frame).
 BOX_X = (0.46, 0.56)
@@ -51,10 +49,7 @@ class TakeShoesOutOfBox(Task):
     graspables = (LID, *SHOES)
     state_bodies = (BOX, LID, *SHOES)
     state_joints = (HINGE,)
-    # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22)
-    # 3 (withdrawn): the shoes went onto a visible mat 2 cm further from the box
-    # 4: the shoes go down 6 cm from the box's wall, not 11 (a policy fell 5-9 cm short of the far spot)
-    expert_version = 4
+    expert_version = 2  # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22)
 
     def build(self, spec: mujoco.MjSpec, *, mirrored: bool) -> None:
         # The base box has its hinge at local +y; the mirrored box at -y (the hinge side decides the roles).
@@ -176,7 +171,10 @@ class TakeShoesOutOfBox(Task):
         park = keypose_row([0.40, 0.50, 1.10], top_down(0.0), True)
 
         down = top_down(yaw + np.pi / 2)  # fingers across the shoe
-        drops = [b_pos + b_rot @ np.array([x, -DROP_Y, 0.0]) for x in DROP_X]
+        drops = [
+            b_pos + b_rot @ np.array([0.07, -(WID / 2 + 0.11), 0.0]),
+            b_pos + b_rot @ np.array([-0.09, -(WID / 2 + 0.11), 0.0]),
+        ]
         # the shoe nearer the taker first
         for name, drop in zip(sorted(SHOES, key=lambda n: self._local(view, view.body_pos(n))[1]), drops, strict=True):
             shoe = view.body_pos(name)
