@@ -185,40 +185,35 @@ def _keypose_errors(args: argparse.Namespace) -> int:
     return 0
 
 
-def _drift(args: argparse.Namespace) -> int:
-    from biroad.eval.drift import closed_loop_drift, drift_table
+def _over_episodes(args: argparse.Namespace, rows_of, table) -> int:
+    """A diagnostic that rolls a checkpoint out per task and configuration: print its table, write its rows."""
     from biroad.train.checkpoint import load_policy
 
     write = _rows_out(args)
     policy = load_policy(args.checkpoint).eval()
-    rows = [
-        r
-        for task in args.tasks
-        for rc in args.configs
-        for r in closed_loop_drift(policy, task, rc, episodes=args.episodes, max_steps=args.max_steps)
-    ]
-    print(drift_table(rows))
+    rows = [r for task in args.tasks for rc in args.configs for r in rows_of(policy, task, rc)]
+    print(table(rows))
     write(rows)
     return 0
+
+
+def _drift(args: argparse.Namespace) -> int:
+    from biroad.eval.drift import closed_loop_drift, drift_table
+
+    def rows_of(policy, task: str, rc: str) -> list:
+        return closed_loop_drift(policy, task, rc, episodes=args.episodes, max_steps=args.max_steps)
+
+    return _over_episodes(args, rows_of, drift_table)
 
 
 def _handoff(args: argparse.Namespace) -> int:
     from biroad.eval.drift import expert_handoff, handoff_table
-    from biroad.train.checkpoint import load_policy
 
-    write = _rows_out(args)
-    policy = load_policy(args.checkpoint).eval()
-    rows = [
-        r
-        for task in args.tasks
-        for rc in args.configs
-        for r in expert_handoff(
-            policy, task, rc, expert_steps=args.expert_steps, episodes=args.episodes, max_steps=args.max_steps
-        )
-    ]
-    print(handoff_table(rows))
-    write(rows)
-    return 0
+    def rows_of(policy, task: str, rc: str) -> list:
+        kw = {"episodes": args.episodes, "max_steps": args.max_steps}
+        return expert_handoff(policy, task, rc, expert_steps=args.expert_steps, **kw)
+
+    return _over_episodes(args, rows_of, handoff_table)
 
 
 def _bench(args: argparse.Namespace) -> int:
