@@ -50,6 +50,8 @@ class TakeShoesOutOfBox(Task):
     state_bodies = (BOX, LID, *SHOES)
     state_joints = (HINGE,)
     expert_version = 2  # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22)
+    # 3 (a mat under the drop spots) and 4 (the spots 6 cm from the box) were measured worse and withdrawn
+    # (README, "where the shoebox fails"): a next expert is version 5
 
     def build(self, spec: mujoco.MjSpec, *, mirrored: bool) -> None:
         # The base box has its hinge at local +y; the mirrored box at -y (the hinge side decides the roles).
