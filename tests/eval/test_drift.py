@@ -124,7 +124,9 @@ def test_handoff_refuses_expert_steps_that_are_not_distinct_counts(ks):
         expert_handoff(_Stay(), "pick_up_plate", "base", expert_steps=ks, episodes=1)
 
 
-def test_handoff_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tmp_path, capsys):
+def test_handoff_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tmp_path, capsys, monkeypatch):
+    threads = []
+    monkeypatch.setattr(torch, "set_num_threads", threads.append)  # the evaluation's workers run one thread
     out = tmp_path / "handoff.json"
     args = ["handoff", str(tiny_run), "--tasks", "handover", "--configs", "base", "--episodes", "1"]
     assert main([*args, "--expert-steps", "0", "99", "--out", str(out)]) == 0
@@ -133,5 +135,6 @@ def test_handoff_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, 
     assert "| 99 | 1 / 1 (100%) |" in table  # the whole expert
     rows = json.loads(out.read_text())
     assert [r["expert_steps"] for r in rows] == [0, 99] and rows[1]["successes"] == [True]
+    assert threads == [1]
     assert main([*args, "--expert-steps", "0", "--out", str(out)]) == 2
     assert "--overwrite" in capsys.readouterr().err

@@ -187,9 +187,14 @@ def _keypose_errors(args: argparse.Namespace) -> int:
 
 def _over_episodes(args: argparse.Namespace, rows_of, table) -> int:
     """A diagnostic that rolls a checkpoint out per task and configuration: print its table, write its rows."""
+    import torch
+
     from biroad.train.checkpoint import load_policy
 
     write = _rows_out(args)
+    # one thread, as the evaluation's workers: the flow's sums then run in the same order, so these episodes
+    # are the evaluation's to the last bit (with 2 threads one of 20 shoebox handoffs came out otherwise)
+    torch.set_num_threads(1)
     policy = load_policy(args.checkpoint).eval()
     rows = [r for task in args.tasks for rc in args.configs for r in rows_of(policy, task, rc)]
     print(table(rows))

@@ -31,9 +31,12 @@ import warnings
 from collections import Counter, defaultdict
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
+
+from biroad.eval.rollout import predict_keypose
 
 __all__ = ["DriftStep", "Handoff", "closed_loop_drift", "drift_table", "expert_handoff", "handoff_table"]
 
@@ -71,19 +74,6 @@ class Handoff:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-
-def _predictor(policy: Any, instruction: str, seed: int):
-    import torch
-
-    from biroad.eval.rollout import policy_batch
-
-    def predict(obs: dict, history: list, step: int) -> np.ndarray:
-        gen = torch.Generator().manual_seed(seed * 1000 + step)  # as the evaluation
-        batch = policy_batch(obs, history, instruction, policy.nhist)
-        return policy.predict(batch, generator=gen)[0].double().numpy()
-
-    return predict
 
 
 def _expert_paths(task: str, role_config: str, episodes: int, env: Any):
@@ -131,17 +121,17 @@ def expert_handoff(
     if not ks or any(k < 0 for k in ks) or len(set(ks)) != len(ks):
         raise ValueError(f"expert_steps must be distinct keypose counts >= 0, e.g. [0, 4, 8]; got {list(expert_steps)}")
     env, expert_env = _envs(policy, task, role_config, max_steps)
+    predict = partial(predict_keypose, policy)
     runs: dict[int, list[tuple[int, bool]]] = {k: [] for k in ks}
     try:
         for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
-            predict = _predictor(policy, expert.instruction, seed)
+            instruction = expert.instruction
             for k in ks:
                 obs, info = env.reset(seed=seed)
                 history = [obs[C.PROPRIO]] * policy.nhist
+                played = min(k, len(expert.keyposes))
                 for step in range(max_steps):
-                    action = expert.keyposes[step] if step < k and step < len(expert.keyposes) else None
-                    if action is None:
-                        action = predict(obs, history, step)
+                    action = expert.keyposes[step] if step < played else predict(obs, history, instruction, seed, step)
                     obs, _, terminated, truncated, info = env.step(action)
                     history.append(obs[C.PROPRIO])
                     if terminated or truncated:
@@ -187,16 +177,17 @@ def closed_loop_drift(
     from biroad.sim import constants as C
 
     env, expert_env = _envs(policy, task, role_config, max_steps)
+    predict = partial(predict_keypose, policy)
     rows: list[DriftStep] = []
     try:
         for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
-            seen = [o[C.PROPRIO] for o in expert.observations]
-            predict = _predictor(policy, expert.instruction, seed)
+            seen, instruction = [o[C.PROPRIO] for o in expert.observations], expert.instruction
             obs, _ = env.reset(seed=seed)
             history = [obs[C.PROPRIO]] * policy.nhist
             for k, target in enumerate(expert.keyposes):
-                teacher = predict(expert.observations[k], [seen[0]] * policy.nhist + seen[1 : k + 1], k)
-                closed = predict(obs, history, k)
+                forced = [seen[0]] * policy.nhist + seen[1 : k + 1]  # the expert's history up to step k
+                teacher = predict(expert.observations[k], forced, instruction, seed, k)
+                closed = predict(obs, history, instruction, seed, k)
                 to_each = np.linalg.norm(closed[None, :, :3] - expert.keyposes[:, :, :3], axis=-1).max(-1) * 100
                 rows.append(
                     DriftStep(

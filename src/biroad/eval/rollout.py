@@ -77,11 +77,21 @@ def policy_batch(obs: dict[str, np.ndarray], history: list[np.ndarray], instruct
     return batch
 
 
+def predict_keypose(
+    policy: Any, obs: dict[str, np.ndarray], history: list[np.ndarray], instruction: str, seed: int, step: int
+) -> np.ndarray:
+    """The keypose ``(2, 8)`` the evaluation sends at ``step`` of episode ``seed``: the flow's noise comes from
+    the episode's seed and the step, so every diagnostic that rolls an evaluation episode out sees the same."""
+    import torch
+
+    gen = torch.Generator().manual_seed(seed * 1000 + step)
+    return policy.predict(policy_batch(obs, history, instruction, policy.nhist), generator=gen)[0].double().numpy()
+
+
 def run_episode(
     task: str, role_config: str, seed: int, max_steps: int, video: str | None, camera: str
 ) -> dict[str, Any]:
     """Roll the worker's policy out on one episode; returns its record."""
-    import torch
 
     from biroad.sim import constants as C
     from biroad.sim import make
@@ -121,9 +131,7 @@ def run_episode(
         history = [obs[C.PROPRIO]] * policy.nhist
         success, failure, steps = False, None, 0
         for step in range(max_steps):
-            batch = policy_batch(obs, history, env.instruction, policy.nhist)
-            gen = torch.Generator().manual_seed(seed * 1000 + step)
-            action = policy.predict(batch, generator=gen)[0].double().numpy()
+            action = predict_keypose(policy, obs, history, env.instruction, seed, step)
             obs, _, terminated, truncated, info = env.step(action)
             history.append(obs[C.PROPRIO])
             steps = step + 1
