@@ -137,3 +137,26 @@ def test_reversed_distribution_mirrors_base_distribution(task):
     spread = max(yb.std(), 0.01)
     assert abs(yb.mean() - yr.mean()) < 0.6 * spread + 0.01
     assert not np.allclose(yb, yr)  # the streams are independent, not copies
+
+
+@pytest.mark.parametrize("cfg", C.ROLE_CONFIGS)
+def test_the_shoebox_expert_puts_the_shoes_into_the_tray_whose_pose_varies_relative_to_the_box(cfg):
+    from biroad.sim.tasks import shoes
+
+    env = sim.make("take_shoes_out_of_box", role_config=cfg, cameras=())
+    offsets = []
+    for seed in EXPERT_SEEDS:
+        assert sim.run_expert("take_shoes_out_of_box", role_config=cfg, seed=seed, env=env).success
+        view = env.sim.view
+        t_pos, t_rot = view.body_pos(shoes.TRAY), view.body_mat(shoes.TRAY)
+        for name in shoes.SHOES:
+            local = t_rot.T @ (view.body_pos(name) - t_pos)  # the view's base frame, in both configurations
+            assert abs(local[0]) < shoes.TRAY_HALF[0] and abs(local[1]) < shoes.TRAY_HALF[1], (seed, name, local)
+        b_rot = view.body_mat(shoes.BOX)
+        offsets.append(np.r_[b_rot.T @ (t_pos - view.body_pos(shoes.BOX)), np.arctan2(t_rot[1, 0], t_rot[0, 0])])
+        offsets[-1][3] -= np.arctan2(b_rot[1, 0], b_rot[0, 0])
+    offsets = np.array(offsets)
+    # beside the box's wall on the taker's side, clear of it; not at one place in the box's frame
+    assert (-offsets[:, 1] > shoes.WID / 2 + shoes.TRAY_HALF[1]).all()
+    assert offsets[:, 0].std() > 0.005 and offsets[:, 1].std() > 0.003 and offsets[:, 3].std() > 0.02
+    env.close()

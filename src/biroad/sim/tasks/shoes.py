@@ -4,9 +4,11 @@ The lid hangs on a hinge along one long side of the box and has a grip ridge on 
 configuration: the box stands left of the centre with its hinge on its left side; the left arm (role 0,
 *opener*) takes the ridge and swings the lid up and over towards itself (it falls open against its stop
 once past upright); the right arm (role 1, *taker*) lifts the two shoes out one by one and puts them
-down on the table to the right of the box. Reversed: the mirror image (a mirrored box).
+down side by side in a low tray on the table to the right of the box. Reversed: the mirror image (a mirrored
+box; the tray is symmetric). The tray's pose varies relative to the box's (a few cm and degrees), so where the
+shoes go is read from the tray, not from the box.
 
-Success: both shoes lie on the table outside the box and no gripper holds them.
+Success: both shoes lie outside the box, down (on the table or in the tray), and no gripper holds them.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from biroad.sim.tasks.handover import _grasp_yaw
 from biroad.sim.tasks.parts import decor, panel
 from biroad.sim.workcell import OBJECT_AFFINITY, OBJECT_BIT
 
-BOX, LID = "shoebox", "shoebox_lid"
+BOX, LID, TRAY = "shoebox", "shoebox_lid", "shoe_tray"
 SHOES = ("shoe_a", "shoe_b")
 HINGE = "shoebox/hinge"
 LEN, WID, HGT, WALL = 0.34, 0.22, 0.07, 0.01  # box frame: x along the long side, hinge along +y (base: -y)
@@ -33,12 +35,22 @@ RIDGE = (0.03, 0.003, 0.012)  # half sizes of the grip ridge standing on the lid
 SHOE = np.array([0.07, 0.025, 0.022])  # shoe half sizes: 14 x 5 x 4.4 cm
 SHOE_Y = 0.04  # shoes lie at box y = -+0.04
 OPEN_ANGLES = np.radians([30, 60, 90, 104])
+# the tray: half sizes of its floor (x along the box), its rim's height and thickness; the shoes go down at
+# tray x = +-SPOT_X (tray frame, origin at the floor's bottom centre)
+TRAY_HALF = np.array([0.17, 0.065, 0.004])
+RIM_H, RIM_T = 0.02, 0.006
+SPOT_X = 0.08
 
 # Randomisation of the base configuration (base frame).
 BOX_X = (0.46, 0.56)
 BOX_Y = (0.02, 0.12)
 BOX_YAW = (-np.pi / 10, np.pi / 10)
 COLOURS = ((0.85, 0.55, 0.2), (0.3, 0.45, 0.75), (0.75, 0.75, 0.7))
+TRAY_COLOURS = ((0.2, 0.6, 0.35), (0.6, 0.25, 0.5), (0.25, 0.55, 0.6))
+# the tray relative to the box (box frame): along the box, its gap to the box's wall, its yaw
+TRAY_DX = (-0.03, 0.03)
+TRAY_GAP = (0.02, 0.05)
+TRAY_YAW = (-0.15, 0.15)
 SHOE_COLOURS = ((0.15, 0.15, 0.15), (0.55, 0.3, 0.15), (0.8, 0.8, 0.85))
 
 
@@ -47,11 +59,12 @@ class TakeShoesOutOfBox(Task):
     instruction = "take the shoes out of the box"
     roles = ("opener", "taker")
     graspables = (LID, *SHOES)
-    state_bodies = (BOX, LID, *SHOES)
+    state_bodies = (BOX, LID, TRAY, *SHOES)
     state_joints = (HINGE,)
-    expert_version = 2  # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22)
-    # 3 (a mat under the drop spots) and 4 (the spots 6 cm from the box) were measured worse and withdrawn
-    # (README, "where the shoebox fails"): a next expert is version 5
+    # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22); 3 (a mat under the
+    # drop spots) and 4 (the spots 6 cm from the box) were measured worse and withdrawn (README, "where the
+    # shoebox fails"); 5: the shoes go into a tray whose pose varies relative to the box
+    expert_version = 5
 
     def build(self, spec: mujoco.MjSpec, *, mirrored: bool) -> None:
         # The base box has its hinge at local +y; the mirrored box at -y (the hinge side decides the roles).
@@ -88,6 +101,16 @@ class TakeShoesOutOfBox(Task):
             [0.5, 0.3, 0.15, 1.0],
             friction=(1.5, 0.01, 0.001),
         )
+        # the tray (symmetric, so the same in both configurations): a floor and four low rims
+        tray = spec.worldbody.add_body(name=TRAY, mocap=True, pos=[0.5, -0.2, C.TABLE_TOP_Z])
+        tint = [*TRAY_COLOURS[0], 1.0]
+        tx, ty, tz = TRAY_HALF
+        panel(tray, "shoe_tray/floor", (0, 0, tz), TRAY_HALF, tint)
+        rz, rh = 2 * tz + RIM_H / 2, RIM_H / 2  # the rims stand on the floor
+        for side in (-1, 1):
+            panel(tray, f"shoe_tray/end{side:+d}", (side * (tx - RIM_T / 2), 0, rz), (RIM_T / 2, ty, rh), tint)
+            panel(tray, f"shoe_tray/side{side:+d}", (0, side * (ty - RIM_T / 2), rz), (tx, RIM_T / 2, rh), tint)
+        spec.add_exclude(bodyname1="world", bodyname2=TRAY)
         for i, name in enumerate(SHOES):
             shoe = spec.worldbody.add_body(name=name, pos=[0.5, 0.06 + (2 * i - 1) * SHOE_Y, C.TABLE_TOP_Z + 0.04])
             shoe.add_freejoint(name=f"{name}/free")
@@ -116,7 +139,20 @@ class TakeShoesOutOfBox(Task):
             "shoe_x": rng.uniform(-0.05, 0.05, size=2),  # along the box
             "colour": int(rng.integers(len(COLOURS))),
             "shoe_colour": int(rng.integers(len(SHOE_COLOURS))),
+            # drawn after the box's and the shoes' (version 5), which stay as before for each seed
+            "tray_dx": float(rng.uniform(*TRAY_DX)),
+            "tray_gap": float(rng.uniform(*TRAY_GAP)),
+            "tray_yaw": float(rng.uniform(*TRAY_YAW)),
+            "tray_colour": int(rng.integers(len(TRAY_COLOURS))),
         }
+
+    @staticmethod
+    def tray_pose(scene: dict[str, Any]) -> tuple[np.ndarray, float]:
+        """The tray's position (its floor's bottom centre) and yaw in the base frame, beside the box's -y wall."""
+        c, s = np.cos(scene["yaw"]), np.sin(scene["yaw"])
+        local = np.array([scene["tray_dx"], -(WID / 2 + scene["tray_gap"] + TRAY_HALF[1])])
+        xy = scene["pos"][:2] + [c * local[0] - s * local[1], s * local[0] + c * local[1]]
+        return np.array([xy[0], xy[1], C.TABLE_TOP_Z]), scene["yaw"] + scene["tray_yaw"]
 
     def place(self, view: SceneView, scene: dict[str, Any]) -> None:
         q = yaw_quat(scene["yaw"])
@@ -128,10 +164,14 @@ class TakeShoesOutOfBox(Task):
             xy = scene["pos"][:2] + [c * local[0] - s * local[1], s * local[0] + c * local[1]]
             view.set_free_pose(name, np.array([xy[0], xy[1], C.TABLE_TOP_Z + WALL + SHOE[2] + 0.001]), q)
             view.model.geom_rgba[view.model.geom(f"{name}/geom").id, :3] = SHOE_COLOURS[scene["shoe_colour"]]
+        t_pos, t_yaw = self.tray_pose(scene)
+        view.set_mocap_pose(TRAY, t_pos, yaw_quat(t_yaw))
         m = view.model
         for g in range(m.ngeom):
             if m.geom(g).name.startswith("shoebox/") and m.geom(g).name not in ("shoebox/lid", "shoebox/ridge"):
                 m.geom_rgba[g, :3] = COLOURS[scene["colour"]]
+            elif m.geom(g).name.startswith("shoe_tray/"):
+                m.geom_rgba[g, :3] = TRAY_COLOURS[scene["tray_colour"]]
 
     def _local(self, view: SceneView, p: np.ndarray) -> np.ndarray:
         return view.body_mat(BOX).T @ (p - view.body_pos(BOX))
@@ -142,7 +182,8 @@ class TakeShoesOutOfBox(Task):
                 return False
             local = self._local(view, view.body_pos(name))
             outside = abs(local[0]) > LEN / 2 + 0.01 or abs(local[1]) > WID / 2 + 0.01
-            if not (outside and local[2] < SHOE[2] + 0.02):
+            # down: on the table or in the tray, allowing for one leaning on the tray's rim
+            if not (outside and local[2] < SHOE[2] + 2 * TRAY_HALF[2] + 0.02):
                 return False
         return True
 
@@ -173,10 +214,9 @@ class TakeShoesOutOfBox(Task):
         park = keypose_row([0.40, 0.50, 1.10], top_down(0.0), True)
 
         down = top_down(yaw + np.pi / 2)  # fingers across the shoe
-        drops = [
-            b_pos + b_rot @ np.array([0.07, -(WID / 2 + 0.11), 0.0]),
-            b_pos + b_rot @ np.array([-0.09, -(WID / 2 + 0.11), 0.0]),
-        ]
+        # the spots in the tray, on its floor (the first shoe to the spot on the box's +x side)
+        t_pos, t_rot = view.body_pos(TRAY), view.body_mat(TRAY)
+        drops = [t_pos + t_rot @ np.array([sx, 0.0, 2 * TRAY_HALF[2]]) for sx in (SPOT_X, -SPOT_X)]
         # the shoe nearer the taker first
         for name, drop in zip(sorted(SHOES, key=lambda n: self._local(view, view.body_pos(n))[1]), drops, strict=True):
             shoe = view.body_pos(name)
