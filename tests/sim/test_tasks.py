@@ -153,8 +153,8 @@ def test_the_shoebox_expert_puts_the_shoes_into_the_tray_whose_pose_varies_relat
             local = t_rot.T @ (view.body_pos(name) - t_pos)  # the view's base frame, in both configurations
             assert abs(local[0]) < shoes.TRAY_HALF[0] and abs(local[1]) < shoes.TRAY_HALF[1], (seed, name, local)
         b_rot = view.body_mat(shoes.BOX)
-        offsets.append(np.r_[b_rot.T @ (t_pos - view.body_pos(shoes.BOX)), np.arctan2(t_rot[1, 0], t_rot[0, 0])])
-        offsets[-1][3] -= np.arctan2(b_rot[1, 0], b_rot[0, 0])
+        turn = b_rot.T @ t_rot  # the tray's rotation in the box's frame
+        offsets.append([*(b_rot.T @ (t_pos - view.body_pos(shoes.BOX))), np.arctan2(turn[1, 0], turn[0, 0])])
     offsets = np.array(offsets)
     # beside the box's wall on the taker's side, clear of it; not at one place in the box's frame
     assert (-offsets[:, 1] > shoes.WID / 2 + shoes.TRAY_HALF[1]).all()

@@ -54,6 +54,12 @@ TRAY_YAW = (-0.15, 0.15)
 SHOE_COLOURS = ((0.15, 0.15, 0.15), (0.55, 0.3, 0.15), (0.8, 0.8, 0.85))
 
 
+def _box_xy(scene: dict[str, Any], x: float, y: float) -> np.ndarray:
+    """The base-frame xy of the point at (x, y) in the frame of the scene's box."""
+    c, s = np.cos(scene["yaw"]), np.sin(scene["yaw"])
+    return scene["pos"][:2] + [c * x - s * y, s * x + c * y]
+
+
 @register_task("take_shoes_out_of_box")
 class TakeShoesOutOfBox(Task):
     instruction = "take the shoes out of the box"
@@ -146,26 +152,17 @@ class TakeShoesOutOfBox(Task):
             "tray_colour": int(rng.integers(len(TRAY_COLOURS))),
         }
 
-    @staticmethod
-    def tray_pose(scene: dict[str, Any]) -> tuple[np.ndarray, float]:
-        """The tray's position (its floor's bottom centre) and yaw in the base frame, beside the box's -y wall."""
-        c, s = np.cos(scene["yaw"]), np.sin(scene["yaw"])
-        local = np.array([scene["tray_dx"], -(WID / 2 + scene["tray_gap"] + TRAY_HALF[1])])
-        xy = scene["pos"][:2] + [c * local[0] - s * local[1], s * local[0] + c * local[1]]
-        return np.array([xy[0], xy[1], C.TABLE_TOP_Z]), scene["yaw"] + scene["tray_yaw"]
-
     def place(self, view: SceneView, scene: dict[str, Any]) -> None:
         q = yaw_quat(scene["yaw"])
         view.set_mocap_pose(BOX, scene["pos"], q)
         view.set_joint_qpos(HINGE, 0.0)
-        c, s = np.cos(scene["yaw"]), np.sin(scene["yaw"])
         for i, name in enumerate(SHOES):
-            local = np.array([scene["shoe_x"][i], (2 * i - 1) * SHOE_Y])
-            xy = scene["pos"][:2] + [c * local[0] - s * local[1], s * local[0] + c * local[1]]
+            xy = _box_xy(scene, scene["shoe_x"][i], (2 * i - 1) * SHOE_Y)
             view.set_free_pose(name, np.array([xy[0], xy[1], C.TABLE_TOP_Z + WALL + SHOE[2] + 0.001]), q)
             view.model.geom_rgba[view.model.geom(f"{name}/geom").id, :3] = SHOE_COLOURS[scene["shoe_colour"]]
-        t_pos, t_yaw = self.tray_pose(scene)
-        view.set_mocap_pose(TRAY, t_pos, yaw_quat(t_yaw))
+        # beside the box's -y wall: the floor's bottom centre on the table
+        t_xy = _box_xy(scene, scene["tray_dx"], -(WID / 2 + scene["tray_gap"] + TRAY_HALF[1]))
+        view.set_mocap_pose(TRAY, np.array([*t_xy, C.TABLE_TOP_Z]), yaw_quat(scene["yaw"] + scene["tray_yaw"]))
         m = view.model
         for g in range(m.ngeom):
             if m.geom(g).name.startswith("shoebox/") and m.geom(g).name not in ("shoebox/lid", "shoebox/ridge"):
