@@ -56,3 +56,33 @@ def test_videos_of_chosen_episodes(run, tmp_path):
     evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=1, videos=1, progress=False, tasks=("handover",)))
     videos = sorted((out / "videos").glob("*.mp4"))
     assert len(videos) == 2 and all(v.stat().st_size > 1000 for v in videos)
+
+
+def test_inference_settings_are_recorded_and_one_folder_holds_one_evaluation(run, tmp_path, monkeypatch):
+    import biroad.eval.rollout as ro
+
+    out = tmp_path / "eval"
+    flat = {"flow_noise": 0.0}
+    res = evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=1, inference=flat, progress=False))
+    assert res.records[0].meta["inference"] == flat
+    setup = json.loads((out / "eval.json").read_text())
+    assert setup["inference"] == flat and setup["max_steps"] == 25 and setup["step"] == 2
+    before = (out / "episodes.jsonl").read_text()
+    # the same settings resume (nothing to redo); other settings, another checkpoint or limit are refused
+    calls = []
+    real = ro.run_episode
+    monkeypatch.setattr(ro, "run_episode", lambda *a: calls.append(a) or real(*a))
+    evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=1, inference=flat, progress=False))
+    assert calls == []
+    for cfg in (
+        EvalConfig(checkpoint=str(run), out=str(out), episodes=1, progress=False),
+        EvalConfig(checkpoint=str(run), out=str(out), episodes=1, inference={"flow_noise": 0.5}, progress=False),
+        EvalConfig(checkpoint=str(run), out=str(out), episodes=1, inference=flat, max_steps=5, progress=False),
+    ):
+        with pytest.raises(ValueError, match="holds the episodes of another evaluation"):
+            evaluate(cfg)
+    assert calls == [] and (out / "episodes.jsonl").read_text() == before
+    # a field of the architecture is refused before anything is written
+    with pytest.raises(ValueError, match="trained architecture"):
+        evaluate(EvalConfig(checkpoint=str(run), out=str(tmp_path / "e2"), inference={"num_heads": 1}, progress=False))
+    assert not (tmp_path / "e2").exists()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from biroad.policies import get_policy, list_policies, make_policy, register_policy
+from biroad.policies import get_policy, list_policies, make_policy, register_policy, with_inference
 from biroad.policies.common.attention import AttentionBlock
 from biroad.policies.common.geometry import depth_to_pcd, farthest_point_sampling, quat_to_6d, sixd_to_quat
 from biroad.policies.common.text import Tokenizer, build_vocab
@@ -169,6 +169,41 @@ def test_bad_configs_and_inputs_are_refused():
         policy.predict(bad)
     with pytest.raises(ValueError, match="registered already"):
         register_policy("flow_actor", config=object, presets={"debug": 0, "cpu": 0, "paper": 0})(type(policy))
+
+
+def test_inference_settings_change_how_it_predicts_and_nothing_else():
+    policy = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS)).eval()
+    obs = synthetic_batch(policy)
+    weights = {k: v.clone() for k, v in policy.state_dict().items()}
+
+    def predict(seed):
+        return policy.predict(obs, generator=torch.Generator().manual_seed(seed))
+
+    assert not torch.equal(predict(1), predict(2))  # the flow starts from noise
+    assert with_inference(policy, {"flow_noise": 0.0}) is policy and policy.config.flow_noise == 0.0
+    assert torch.equal(predict(1), predict(2))  # from the prior's mean: the noise no longer matters
+    with_inference(policy, {"flow_steps": 4, "flow_noise": 0.5})
+    assert (policy.config.flow_steps, policy.config.flow_noise) == (4, 0.5)
+    assert not torch.equal(predict(1), predict(2))
+    assert all(torch.equal(weights[k], v) for k, v in policy.state_dict().items())
+    assert with_inference(policy, None) is policy and with_inference(policy, {}) is policy
+
+    with pytest.raises(ValueError, match=r"only the inference settings .*flow_steps, flow_noise.*embedding_dim"):
+        with_inference(policy, {"embedding_dim": 8})
+    with pytest.raises(ValueError, match="flow_noise must be 0 or more"):
+        with_inference(policy, {"flow_noise": -1.0})
+    with pytest.raises(ValueError, match="flow_steps must be at least 1"):
+        with_inference(policy, {"flow_steps": 0})
+    with pytest.raises(ValueError, match="inference settings"):
+        with_inference(policy, {"flow_steps": "many"})
+    assert (policy.config.flow_steps, policy.config.flow_noise) == (4, 0.5)  # a refused setting changes nothing
+    with pytest.raises(ValueError, match="not fields of"):
+        register_policy("another", config=type(policy.config), presets=PRESETS3, inference_fields=("speed",))(
+            type(policy)
+        )
+
+
+PRESETS3 = {"debug": 0, "cpu": 0, "paper": 0}
 
 
 # -- building blocks ------------------------------------------------------------------------------

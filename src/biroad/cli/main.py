@@ -87,6 +87,23 @@ def _parse_value(text: str):
         return text
 
 
+INFERENCE_HELP = (
+    "inference settings of the policy, e.g. flow_steps=10 flow_noise=0 (default: the checkpoint's); "
+    "fields of the trained architecture are refused"
+)
+
+
+def _settings(items: list[str] | None) -> dict:
+    """``--set FIELD=VALUE ...`` -> ``{FIELD: value}`` (values read as JSON where they parse)."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--set takes FIELD=VALUE (a policy config field), got {item!r}")
+        key, value = item.split("=", 1)
+        out[key] = _parse_value(value)
+    return out
+
+
 def _train(args: argparse.Namespace) -> int:
     from biroad.train import TrainConfig, train
 
@@ -95,11 +112,7 @@ def _train(args: argparse.Namespace) -> int:
         overrides.update(
             biroad=args.biroad, biroad_placement=args.placement, biroad_mode=args.mode, biroad_shared=not args.per_stage
         )
-    for item in args.set or []:
-        if "=" not in item:
-            raise ValueError(f"--set takes FIELD=VALUE (a policy config field), got {item!r}")
-        key, value = item.split("=", 1)
-        overrides[key] = _parse_value(value)
+    overrides.update(_settings(args.set))
     cfg = TrainConfig(
         data=args.data,
         val=args.val,
@@ -144,6 +157,7 @@ def _eval(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         method=args.method,
         videos=args.videos,
+        inference=_settings(args.set),
         progress=not args.no_progress,
     )
     results = evaluate(cfg)
@@ -179,7 +193,8 @@ def _keypose_errors(args: argparse.Namespace) -> int:
     from biroad.train.checkpoint import load_policy
 
     write = _rows_out(args)
-    rows = keypose_errors(load_policy(args.checkpoint), args.data, tasks=args.tasks, seed=args.seed)
+    policy = load_policy(args.checkpoint, inference=_settings(args.set))
+    rows = keypose_errors(policy, args.data, tasks=args.tasks, seed=args.seed)
     print(keypose_error_table(rows))
     write(rows)
     return 0
@@ -195,7 +210,7 @@ def _over_episodes(args: argparse.Namespace, rows_of, table) -> int:
     # one thread, as the evaluation's workers: the flow's sums then run in the same order, so these episodes
     # are the evaluation's to the last bit (with 2 threads one of 20 shoebox handoffs came out otherwise)
     torch.set_num_threads(1)
-    policy = load_policy(args.checkpoint).eval()
+    policy = load_policy(args.checkpoint, inference=_settings(args.set)).eval()
     rows = [r for task in args.tasks for rc in args.configs for r in rows_of(policy, task, rc)]
     print(table(rows))
     write(rows)
@@ -377,6 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--method", default=None)
     ev.add_argument("--videos", type=int, default=0, help="film the first N episodes per task and configuration")
     ev.add_argument("--no-progress", action="store_true")
+    ev.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
     ev.set_defaults(func=_eval)
 
     ke = sub.add_parser(
@@ -392,6 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     ke.add_argument("--seed", type=int, default=0, help="seed of the flow's noise")
     ke.add_argument("--out", default=None, help="also write the rows as JSON here")
     ke.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    ke.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
     ke.set_defaults(func=_keypose_errors)
 
     dr = sub.add_parser(
@@ -408,6 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     dr.add_argument("--max-steps", type=int, default=25)
     dr.add_argument("--out", default=None, help="also write the per-step rows as JSON here")
     dr.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    dr.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
     dr.set_defaults(func=_drift)
 
     ho = sub.add_parser(
@@ -426,6 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--max-steps", type=int, default=25)
     ho.add_argument("--out", default=None, help="also write the rows as JSON here")
     ho.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    ho.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
     ho.set_defaults(func=_handoff)
 
     from biroad.bench import EXPERIMENTS

@@ -6,6 +6,11 @@ worker process, at most 25 keyposes per episode. Each finished episode is append
 ``<out>/episodes.jsonl`` (task, configuration, seed, success, steps, failure reason, seconds), so an
 interrupted evaluation resumes without redoing finished episodes. ``<out>/results.json`` (the schema
 of ``biroad.eval.results``) is rebuilt from those records after every run; ``biroad report`` renders it.
+
+``inference={"flow_noise": 0.0}`` evaluates with inference settings other than the checkpoint's (fields
+the policy registers as inference-time only). ``<out>/eval.json`` records the checkpoint, its step, the
+inference settings and the keypose limit, and a resume with other ones is refused: the records of one
+folder always come from one policy.
 """
 
 from __future__ import annotations
@@ -21,12 +26,14 @@ from typing import Any
 
 import numpy as np
 
+from biroad._io import atomic_write_text
 from biroad._progress import progress_bar
 from biroad.eval.results import Results
 from biroad.roles import ROLE_CONFIGS
 
 EPISODES_FILE = "episodes.jsonl"
 RESULTS_FILE = "results.json"
+SETUP_FILE = "eval.json"
 
 
 @dataclass(frozen=True)
@@ -41,6 +48,7 @@ class EvalConfig:
     composition: str | None = None  # default: the training run's
     train_seed: int | None = None  # default: the training run's seed
     videos: int = 0  # film the first N episodes of every task and configuration (front camera)
+    inference: dict[str, Any] = field(default_factory=dict)  # inference-time config fields, e.g. flow_steps
     video_camera: str = "front"
     progress: bool = True
     extra: dict[str, Any] = field(default_factory=dict)  # kept in the results' meta
@@ -51,14 +59,14 @@ class EvalConfig:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(checkpoint: str) -> None:
+def _init_worker(checkpoint: str, inference: dict[str, Any] | None = None) -> None:
     import torch
 
     os.environ["OMP_NUM_THREADS"] = "1"
     torch.set_num_threads(1)
     from biroad.train.checkpoint import load_policy
 
-    _WORKER["policy"] = load_policy(checkpoint).eval()
+    _WORKER["policy"] = load_policy(checkpoint, inference=inference).eval()
     _WORKER["envs"] = {}
 
 
@@ -225,10 +233,34 @@ def _run_info(checkpoint: str) -> dict[str, Any]:
     }
 
 
+def _claim(out: Path, info: dict[str, Any], cfg: EvalConfig) -> None:
+    """Write ``out/eval.json`` (what produces the records), or refuse to add to another policy's records."""
+    setup = {
+        "checkpoint": str(Path(info["checkpoint"]).resolve()),
+        "step": info["step"],
+        "inference": dict(cfg.inference),
+        "max_steps": cfg.max_steps,
+    }
+    path = out / SETUP_FILE
+    if path.is_file():
+        old = json.loads(path.read_text())
+        diff = sorted(k for k in setup if old.get(k) != setup[k])
+        if diff:
+            theirs = ", ".join(f"{k}={old.get(k)!r}" for k in diff)
+            ours = ", ".join(f"{k}={setup[k]!r}" for k in diff)
+            raise ValueError(
+                f"{out} holds the episodes of another evaluation ({theirs}; this one has {ours}); "
+                "give another --out, or repeat that evaluation's settings to resume it"
+            )
+        return
+    atomic_write_text(path, json.dumps(setup, indent=2) + "\n")
+
+
 def evaluate(cfg: EvalConfig) -> Results:
     """Evaluate (or resume evaluating) a checkpoint; returns the results (also in ``out/results.json``)."""
     from biroad.data.seeds import eval_episodes
     from biroad.sim import get_task
+    from biroad.train.checkpoint import load_policy
 
     info = _run_info(cfg.checkpoint)
     tasks = list(cfg.tasks or info["tasks"] or [])
@@ -239,8 +271,10 @@ def evaluate(cfg: EvalConfig) -> Results:
     method = cfg.method or info["method"] or "policy"
     composition = cfg.composition or info["composition"] or "unknown"
     train_seed = cfg.train_seed if cfg.train_seed is not None else int(info["seed"])
+    load_policy(info["checkpoint"], inference=cfg.inference)  # a wrong setting fails here, not in the workers
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    _claim(out, info, cfg)
     records_path = out / EPISODES_FILE
     records = read_records(records_path)
     _drop_torn_tail(records_path)
@@ -262,7 +296,7 @@ def evaluate(cfg: EvalConfig) -> Results:
                 cfg.workers,
                 mp_context=mp.get_context("spawn"),
                 initializer=_init_worker,
-                initargs=(info["checkpoint"],),
+                initargs=(info["checkpoint"], cfg.inference),
             ) as pool:
                 futures = [pool.submit(run_episode, *job) for job in jobs]
                 for fut in as_completed(futures):
@@ -272,7 +306,7 @@ def evaluate(cfg: EvalConfig) -> Results:
                     if bar is not None:
                         bar.update(1)
         else:
-            _init_worker(info["checkpoint"])
+            _init_worker(info["checkpoint"], cfg.inference)
             for job in jobs:
                 rec = run_episode(*job)
                 _append(records_path, rec)
@@ -288,7 +322,7 @@ def evaluate(cfg: EvalConfig) -> Results:
         train_seed=train_seed,
         tasks=tasks,
         episodes=cfg.episodes,
-        meta={"checkpoint": info["checkpoint"], "step": info["step"], **cfg.extra},
+        meta={"checkpoint": info["checkpoint"], "step": info["step"], "inference": dict(cfg.inference), **cfg.extra},
     )
     results.save(out / RESULTS_FILE, overwrite=True)  # derived from episodes.jsonl, rebuilt every run
     return results

@@ -14,7 +14,9 @@ strings); training batches add ``action`` ``(B, 1, 2, 8)``. Before training, ``f
 sets the workspace bounds from the training data; they are part of the state dict.
 
 Register a policy with ``@register_policy(name, config=ConfigClass, presets={...})``; a preset is a
-function ``(**overrides) -> config``.
+function ``(**overrides) -> config``. ``inference_fields=(...)`` names the config fields that change only
+how a trained policy predicts (such as a flow's number of steps), which evaluation may set
+(``biroad eval --set``, ``with_inference``); every other field is the trained architecture.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-__all__ = ["Policy", "PolicyEntry", "get_policy", "list_policies", "make_policy", "register_policy"]
+__all__ = ["Policy", "PolicyEntry", "get_policy", "list_policies", "make_policy", "register_policy", "with_inference"]
 
 
 class Policy(nn.Module, ABC):
@@ -72,12 +74,15 @@ class PolicyEntry:
     policy: type[Policy]
     config: type
     presets: Mapping[str, Callable[..., Any]]
+    inference_fields: tuple[str, ...] = ()
 
 
 _REGISTRY: dict[str, PolicyEntry] = {}
 
 
-def register_policy(name: str, *, config: type, presets: Mapping[str, Callable[..., Any]]):
+def register_policy(
+    name: str, *, config: type, presets: Mapping[str, Callable[..., Any]], inference_fields: tuple[str, ...] = ()
+):
     """Class decorator registering a policy, its config class and its presets."""
 
     def deco(cls: type[Policy]) -> type[Policy]:
@@ -86,8 +91,12 @@ def register_policy(name: str, *, config: type, presets: Mapping[str, Callable[.
         for required in ("debug", "cpu", "paper"):
             if required not in presets:
                 raise ValueError(f"policy {name!r} must offer the presets debug, cpu and paper")
+        fields = {f.name for f in dataclasses.fields(config)}
+        unknown = sorted(set(inference_fields) - fields)
+        if unknown:
+            raise ValueError(f"inference_fields {unknown} of policy {name!r} are not fields of {config.__name__}")
         cls.name = name
-        _REGISTRY[name] = PolicyEntry(name, cls, config, dict(presets))
+        _REGISTRY[name] = PolicyEntry(name, cls, config, dict(presets), tuple(inference_fields))
         return cls
 
     return deco
@@ -117,6 +126,26 @@ def make_policy(name: str, preset: str = "cpu", **overrides: Any) -> Policy:
     if preset not in entry.presets:
         raise KeyError(f"policy {name!r} has no preset {preset!r}; presets: {', '.join(entry.presets)}")
     return entry.policy(entry.presets[preset](**overrides))
+
+
+def with_inference(policy: Policy, settings: Mapping[str, Any] | None) -> Policy:
+    """Set inference-time config fields of a built policy (``inference_fields`` of its registration),
+    such as ``{"flow_steps": 10}``; a field of the trained architecture is refused. Returns the policy."""
+    if not settings:
+        return policy
+    entry = get_policy(policy.name)
+    wrong = sorted(set(settings) - set(entry.inference_fields))
+    if wrong:
+        allowed = ", ".join(entry.inference_fields) or "none"
+        raise ValueError(
+            f"evaluation may change only the inference settings of {policy.name!r} ({allowed}); {wrong} "
+            "belong to the trained architecture (train another model with 'biroad train --set' to change them)"
+        )
+    try:
+        policy.config = dataclasses.replace(policy.config, **settings)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"inference settings {dict(settings)} of {policy.name!r}: {e}") from None
+    return policy
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:

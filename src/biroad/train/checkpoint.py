@@ -12,6 +12,8 @@ A checkpoint folder::
 
 ``load_policy(path)`` rebuilds the saved architecture and loads the weights strictly: a missing or
 unexpected weight, a shape mismatch or an unknown config field is refused with a message.
+``load_policy(path, inference={"flow_steps": 10})`` also sets inference-time fields (only those the policy
+registers as such; ``biroad.policies.with_inference``).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from biroad._io import atomic_write_text, default_mode
-from biroad.policies.base import Policy, config_from_dict, config_to_dict, get_policy
+from biroad.policies.base import Policy, config_from_dict, config_to_dict, get_policy, with_inference
 
 POLICY_FILE, WEIGHTS, EMA_WEIGHTS, STATE, META = (
     "policy.json",
@@ -107,8 +109,15 @@ def resolve_checkpoint(path: str | Path) -> Path:
     raise CheckpointError(f"no checkpoint at {path} (expected a checkpoint folder, a run folder or best/last.json)")
 
 
-def load_policy(path: str | Path, *, map_location: str | torch.device = "cpu", ema: bool = True) -> Policy:
-    """Rebuild the saved policy exactly and load its weights (the EMA ones if saved and ``ema``)."""
+def load_policy(
+    path: str | Path,
+    *,
+    map_location: str | torch.device = "cpu",
+    ema: bool = True,
+    inference: dict[str, Any] | None = None,
+) -> Policy:
+    """Rebuild the saved policy exactly and load its weights (the EMA ones if saved and ``ema``), then set
+    the ``inference`` settings given (fields the policy registers as inference-time only)."""
     ckpt = resolve_checkpoint(path)
     spec = json.loads((ckpt / POLICY_FILE).read_text())
     entry = get_policy(spec["policy"])
@@ -119,7 +128,7 @@ def load_policy(path: str | Path, *, map_location: str | torch.device = "cpu", e
     policy = entry.policy(config)
     weights = ckpt / (EMA_WEIGHTS if ema and (ckpt / EMA_WEIGHTS).is_file() else WEIGHTS)
     load_weights(policy, weights, map_location=map_location)
-    return policy.to(map_location)
+    return with_inference(policy, inference).to(map_location)
 
 
 def load_weights(module: torch.nn.Module, path: str | Path, *, map_location: str | torch.device = "cpu") -> None:

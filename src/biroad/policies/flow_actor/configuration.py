@@ -53,6 +53,10 @@ class FlowActorConfig:
 
     # flow matching
     flow_steps: int = 5  # Euler steps at inference (3DFA: 5)
+    # scale of the noise the flow starts from at inference (1: its training prior, as 3DFA; 0: from the prior's
+    # mean, so a prediction no longer depends on the noise). Like flow_steps, evaluation may change it
+    # (``biroad eval --set flow_noise=0``); training does not use it
+    flow_noise: float = 1.0
     pos_loss_weight: float = 30.0  # 30 L1(pos) + 10 L1(rot6d) + BCE(gripper), as 3DFA
     rot_loss_weight: float = 10.0
     gripper_loss_weight: float = 1.0
@@ -76,6 +80,10 @@ class FlowActorConfig:
             raise ValueError(f"embedding_dim {self.embedding_dim} must be divisible by num_heads {self.num_heads}")
         if self.embedding_dim // self.num_heads < 6:
             raise ValueError("each attention head needs at least 6 dims for the 3D rotary encoding")
+        if not self.flow_steps >= 1:
+            raise ValueError(f"flow_steps must be at least 1, got {self.flow_steps}")
+        if not self.flow_noise >= 0:
+            raise ValueError(f"flow_noise must be 0 or more (1 is the training prior), got {self.flow_noise}")
         if self.image_size % self.token_stride:
             raise ValueError(f"image_size {self.image_size} must be divisible by the token stride {self.token_stride}")
 
@@ -133,6 +141,9 @@ PRESETS = {
     ),
     "paper": _preset({}),
 }
+
+# Fields that change only how a trained policy predicts, not its weights: ``biroad eval --set`` may change them.
+INFERENCE_FIELDS: tuple[str, ...] = ("flow_steps", "flow_noise")
 
 # Training settings that go with each preset (used by ``biroad train`` unless given).
 TRAIN_DEFAULTS: dict[str, dict[str, Any]] = {

@@ -36,7 +36,7 @@ from biroad.policies.base import Policy, register_policy
 from biroad.policies.common.attention import AttentionBlock, sinusoidal
 from biroad.policies.common.geometry import depth_to_pcd, farthest_point_sampling, quat_to_6d, sixd_to_quat
 from biroad.policies.common.text import Tokenizer, build_vocab, words
-from biroad.policies.flow_actor.configuration import PRESETS, STAGES, FlowActorConfig
+from biroad.policies.flow_actor.configuration import INFERENCE_FIELDS, PRESETS, STAGES, FlowActorConfig
 
 POS, ROT = slice(0, 3), slice(3, 9)
 
@@ -334,7 +334,7 @@ class FlowActor(Policy):
         enc = self.encode(obs)
         b = obs["rgb"].shape[0]
         device = obs["rgb"].device
-        x = torch.randn((b, 2, 9), generator=generator, device=device)
+        x = torch.randn((b, 2, 9), generator=generator, device=device) * self.config.flow_noise
         steps = self.config.flow_steps
         out = None
         for i in range(steps):
@@ -348,6 +348,6 @@ class FlowActor(Policy):
         return torch.cat([pos, quat, grip], dim=-1)  # (B, 2, 8)
 
 
-register_policy("flow_actor", config=FlowActorConfig, presets=PRESETS)(FlowActor)
+register_policy("flow_actor", config=FlowActorConfig, presets=PRESETS, inference_fields=INFERENCE_FIELDS)(FlowActor)
 
 __all__ = ["STAGES", "FlowActor", "FlowActorConfig"]
