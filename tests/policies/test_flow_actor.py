@@ -187,6 +187,9 @@ def test_inference_settings_change_how_it_predicts_and_nothing_else():
     assert not torch.equal(predict(1), predict(2))
     assert all(torch.equal(weights[k], v) for k, v in policy.state_dict().items())
     assert with_inference(policy, None) is policy and with_inference(policy, {}) is policy
+    # the cpu preset starts from the prior's mean (README, "the flow's noise"); paper is 3DFA's sampler
+    assert make_policy("flow_actor", "cpu").config.flow_noise == 0.0
+    assert make_policy("flow_actor", "paper").config.flow_noise == 1.0
 
     with pytest.raises(ValueError, match=r"only the inference settings .*flow_steps, flow_noise.*embedding_dim"):
         with_inference(policy, {"embedding_dim": 8})

@@ -109,8 +109,8 @@ def _preset(base: dict[str, Any]):
 
 
 # Named presets. ``paper`` is 3DFA's PerAct2 setting (train with lr 1e-4, global batch 256, 500k steps);
-# ``cpu`` is sized to train on a 2-core machine in tens of minutes (and points at positions, which 3DFA does
-# not: see ``position_anchor``); ``debug`` is for tests.
+# ``cpu`` is sized to train on a 2-core machine in tens of minutes (and points at positions and predicts from
+# the flow's mean noise, which 3DFA does not: see ``position_anchor`` and ``flow_noise``); ``debug`` is for tests.
 PRESETS = {
     "debug": _preset(
         {
@@ -137,6 +137,9 @@ PRESETS = {
             "dropout": 0.0,
             # at 6,000 steps on 8 families it lifts the mean success from 6% to 22% (README)
             "position_anchor": True,
+            # the flow starts from the prior's mean at inference: on two 8-family models (3DFA, + BiRoAD; same
+            # checkpoints and episodes) the mean success goes from 62% / 64% to 73% / 72% (README)
+            "flow_noise": 0.0,
         }
     ),
     "paper": _preset({}),
