@@ -80,8 +80,8 @@ class FlowActorConfig:
             raise ValueError(f"embedding_dim {self.embedding_dim} must be divisible by num_heads {self.num_heads}")
         if self.embedding_dim // self.num_heads < 6:
             raise ValueError("each attention head needs at least 6 dims for the 3D rotary encoding")
-        if not self.flow_steps >= 1:
-            raise ValueError(f"flow_steps must be at least 1, got {self.flow_steps}")
+        if isinstance(self.flow_steps, bool) or not isinstance(self.flow_steps, int) or self.flow_steps < 1:
+            raise ValueError(f"flow_steps must be a whole number of at least 1, got {self.flow_steps!r}")
         if not self.flow_noise >= 0:
             raise ValueError(f"flow_noise must be 0 or more (1 is the training prior), got {self.flow_noise}")
         if self.image_size % self.token_stride:
