@@ -82,6 +82,9 @@ def test_inference_settings_are_recorded_and_one_folder_holds_one_evaluation(run
         with pytest.raises(ValueError, match="holds the episodes of another evaluation"):
             evaluate(cfg)
     assert calls == [] and (out / "episodes.jsonl").read_text() == before
+    from biroad.train.checkpoint import load_config
+
+    assert load_config(run, inference=flat)[1].flow_noise == 0.0 and load_config(run)[1].flow_noise == 1.0
     # a field of the architecture is refused before anything is written
     with pytest.raises(ValueError, match="trained architecture"):
         evaluate(EvalConfig(checkpoint=str(run), out=str(tmp_path / "e2"), inference={"num_heads": 1}, progress=False))

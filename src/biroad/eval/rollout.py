@@ -260,7 +260,7 @@ def evaluate(cfg: EvalConfig) -> Results:
     """Evaluate (or resume evaluating) a checkpoint; returns the results (also in ``out/results.json``)."""
     from biroad.data.seeds import eval_episodes
     from biroad.sim import get_task
-    from biroad.train.checkpoint import load_policy
+    from biroad.train.checkpoint import load_config
 
     info = _run_info(cfg.checkpoint)
     tasks = list(cfg.tasks or info["tasks"] or [])
@@ -271,7 +271,7 @@ def evaluate(cfg: EvalConfig) -> Results:
     method = cfg.method or info["method"] or "policy"
     composition = cfg.composition or info["composition"] or "unknown"
     train_seed = cfg.train_seed if cfg.train_seed is not None else int(info["seed"])
-    load_policy(info["checkpoint"], inference=cfg.inference)  # a wrong setting fails here, not in the workers
+    load_config(info["checkpoint"], inference=cfg.inference)  # a wrong setting fails here, not in the workers
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     _claim(out, info, cfg)

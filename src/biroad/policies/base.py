@@ -128,23 +128,28 @@ def make_policy(name: str, preset: str = "cpu", **overrides: Any) -> Policy:
     return entry.policy(entry.presets[preset](**overrides))
 
 
-def with_inference(policy: Policy, settings: Mapping[str, Any] | None) -> Policy:
-    """Set inference-time config fields of a built policy (``inference_fields`` of its registration),
-    such as ``{"flow_steps": 10}``; a field of the trained architecture is refused. Returns the policy."""
+def inference_config(name: str, config: Any, settings: Mapping[str, Any] | None) -> Any:
+    """``config`` of policy ``name`` with the inference-time fields ``settings`` set (``inference_fields`` of
+    its registration), such as ``{"flow_steps": 10}``; a field of the trained architecture is refused."""
     if not settings:
-        return policy
-    entry = get_policy(policy.name)
+        return config
+    entry = get_policy(name)
     wrong = sorted(set(settings) - set(entry.inference_fields))
     if wrong:
         allowed = ", ".join(entry.inference_fields) or "none"
         raise ValueError(
-            f"evaluation may change only the inference settings of {policy.name!r} ({allowed}); {wrong} "
+            f"evaluation may change only the inference settings of {name!r} ({allowed}); {wrong} "
             "belong to the trained architecture (train another model with 'biroad train --set' to change them)"
         )
     try:
-        policy.config = dataclasses.replace(policy.config, **settings)
+        return dataclasses.replace(config, **settings)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"inference settings {dict(settings)} of {policy.name!r}: {e}") from None
+        raise ValueError(f"inference settings {dict(settings)} of {name!r}: {e}") from None
+
+
+def with_inference(policy: Policy, settings: Mapping[str, Any] | None) -> Policy:
+    """Set inference-time config fields of a built policy (``inference_config``). Returns the policy."""
+    policy.config = inference_config(policy.name, policy.config, settings)
     return policy
 
 

@@ -13,7 +13,7 @@ A checkpoint folder::
 ``load_policy(path)`` rebuilds the saved architecture and loads the weights strictly: a missing or
 unexpected weight, a shape mismatch or an unknown config field is refused with a message.
 ``load_policy(path, inference={"flow_steps": 10})`` also sets inference-time fields (only those the policy
-registers as such; ``biroad.policies.with_inference``).
+registers as such); ``load_config(path, inference=...)`` gives the same config without reading weights.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from biroad._io import atomic_write_text, default_mode
-from biroad.policies.base import Policy, config_from_dict, config_to_dict, get_policy, with_inference
+from biroad.policies.base import Policy, config_from_dict, config_to_dict, get_policy, inference_config
 
 POLICY_FILE, WEIGHTS, EMA_WEIGHTS, STATE, META = (
     "policy.json",
@@ -109,15 +109,9 @@ def resolve_checkpoint(path: str | Path) -> Path:
     raise CheckpointError(f"no checkpoint at {path} (expected a checkpoint folder, a run folder or best/last.json)")
 
 
-def load_policy(
-    path: str | Path,
-    *,
-    map_location: str | torch.device = "cpu",
-    ema: bool = True,
-    inference: dict[str, Any] | None = None,
-) -> Policy:
-    """Rebuild the saved policy exactly and load its weights (the EMA ones if saved and ``ema``), then set
-    the ``inference`` settings given (fields the policy registers as inference-time only)."""
+def load_config(path: str | Path, *, inference: dict[str, Any] | None = None) -> tuple[str, Any]:
+    """The policy name and config a checkpoint was saved with, with the ``inference`` settings given
+    (fields the policy registers as inference-time only) set; reads no weights."""
     ckpt = resolve_checkpoint(path)
     spec = json.loads((ckpt / POLICY_FILE).read_text())
     entry = get_policy(spec["policy"])
@@ -125,10 +119,24 @@ def load_policy(
         config = config_from_dict(entry.config, spec["config"])
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{ckpt}: {e}") from e
-    policy = entry.policy(config)
+    return entry.name, inference_config(entry.name, config, inference)
+
+
+def load_policy(
+    path: str | Path,
+    *,
+    map_location: str | torch.device = "cpu",
+    ema: bool = True,
+    inference: dict[str, Any] | None = None,
+) -> Policy:
+    """Rebuild the saved policy exactly and load its weights (the EMA ones if saved and ``ema``), with the
+    ``inference`` settings given (``load_config``)."""
+    ckpt = resolve_checkpoint(path)
+    name, config = load_config(ckpt, inference=inference)
+    policy = get_policy(name).policy(config)
     weights = ckpt / (EMA_WEIGHTS if ema and (ckpt / EMA_WEIGHTS).is_file() else WEIGHTS)
     load_weights(policy, weights, map_location=map_location)
-    return with_inference(policy, inference).to(map_location)
+    return policy.to(map_location)
 
 
 def load_weights(module: torch.nn.Module, path: str | Path, *, map_location: str | torch.device = "cpu") -> None:
