@@ -160,3 +160,36 @@ def test_the_shoebox_expert_puts_the_shoes_into_the_tray_whose_pose_varies_relat
     assert (-offsets[:, 1] > shoes.WID / 2 + shoes.TRAY_HALF[1]).all()
     assert offsets[:, 0].std() > 0.005 and offsets[:, 1].std() > 0.003 and offsets[:, 3].std() > 0.02
     env.close()
+
+
+@pytest.mark.parametrize("cfg", C.ROLE_CONFIGS)
+def test_the_opener_takes_the_lid_with_its_fingers_a_little_off_the_ridge_and_not_by_standing_on_it(cfg):
+    """The fingers close across the ridge; the lid cannot move sideways, so a hand off the ridge's centre
+    stops with one pad on it: within ``ARTICULATED_REACH`` the part is taken (``biroad.sim.grasp``)."""
+    from biroad.sim.geometry import quat_to_mat
+    from biroad.sim.grasp import ARTICULATED_REACH
+    from biroad.sim.tasks import shoes
+
+    env = sim.make("take_shoes_out_of_box", role_config=cfg, cameras=())
+    seed = EXPERT_SEEDS[0]
+    keyposes = sim.run_expert("take_shoes_out_of_box", role_config=cfg, seed=seed, env=env).keyposes
+    opener = env.sim.view.arm(0)
+    lid = env.sim.model.body(shoes.LID).id
+
+    def held(offset) -> bool:  # the expert's approach, then its grasp keypose moved by offset (gripper frame)
+        env.reset(seed=seed)
+        env.step(keyposes[0])
+        grasp = keyposes[1].copy()
+        grasp[opener, :3] += quat_to_mat(grasp[opener, 3:7]) @ np.asarray(offset)
+        env.step(grasp)
+        assert env.sim.grasp.holding[1 - opener] is None
+        return env.sim.grasp.holding[opener] == lid
+
+    # y: the fingers' travel (across the ridge), x: along the ridge, z: down (the approach)
+    for offset in ([0, 0, 0], [0, 0.01, 0], [0, -0.01, 0], [0.02, 0, 0], [-0.02, 0, 0], [0, 0, 0.008]):
+        assert held(offset), offset
+    # too far across (the free pad stops 5 cm short), too low (both pads stand on the lid), above the ridge
+    assert ARTICULATED_REACH < 2 * 0.025
+    for offset in ([0, 0.025, 0], [0, -0.025, 0], [0, 0, 0.02], [0, 0, -0.03]):
+        assert not held(offset), offset
+    env.close()

@@ -193,7 +193,7 @@ class KeyposeExecutor:
                 return StepResult(C.UNSTABLE, err, self.cell.data.time - start)
             for i in changed:
                 if not want_open[i] and self.grasp.holding[i] is None:
-                    body = self.grasp.touched_by_both_fingers(i)
+                    body = self.grasp.closed_on(i)
                     if body is not None:
                         self.grasp.attach(i, body)
             # let a released object drop, an attached one settle in the hand

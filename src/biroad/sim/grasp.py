@@ -4,6 +4,13 @@ For every (arm, graspable body) pair the scene holds an inactive weld equality. 
 closed, the graspable body that both finger pads touch is attached by activating its weld with the
 current relative pose (so nothing jumps); opening the gripper deactivates it. Graspable bodies can be
 free objects or parts of articulated ones (a drawer with its handle).
+
+The fingers close together (one actuator drives their mean opening), and the arm holds its pose stiffly. A
+free object that one pad reaches first is pushed until the other pad meets it; a part on a hinge or a slide
+often cannot move that way (a lid's ridge pinched across, near closed), so a hand a few millimetres off its
+centre would stop with one pad on it and the other short of it. A real arm under impedance control gives
+way sideways and closes on it; here a part on a joint is taken when one pad touches it and the other is
+within ``ARTICULATED_REACH`` of it (the hand would have moved at most half that), welded where it is.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ import numpy as np
 from biroad.sim.workcell import Workcell
 
 WELD_SOLREF = (0.004, 1.0)  # stiff: the object follows the hand within a millimetre
+ARTICULATED_REACH = 0.03  # m: the free pad's gap to a part on a joint that the other pad touches
 
 
 def weld_name(arm: int, body: str) -> str:
@@ -76,13 +84,19 @@ class GraspManager:
         """Arms holding ``body``."""
         return [arm for arm in (0, 1) if self.holding[arm] == body]
 
-    def touched_by_both_fingers(self, arm: int) -> int | None:
-        """The graspable body whose geoms both finger pads of ``arm`` touch, if any."""
+    def _touched(self, arm: int, *, sideways: bool = False) -> tuple[set[int], set[int]]:
+        """The graspable bodies each finger pad of ``arm`` touches; with ``sideways``, only contacts whose
+        normal lies within 45 degrees of the line between the pads (a pad pressing on a part's side, not
+        standing on top of it)."""
         d = self.cell.data
         f1, f2 = self.cell.arms[arm].finger_geoms
-        touched: list[set[int]] = [set(), set()]
+        pinch = d.geom_xpos[min(f2)] - d.geom_xpos[min(f1)]
+        pinch /= np.linalg.norm(pinch)
+        touched: tuple[set[int], set[int]] = (set(), set())
         for i in range(d.ncon):
             c = d.contact[i]
+            if sideways and abs(c.frame[:3] @ pinch) < np.cos(np.pi / 4):
+                continue
             for g_finger, g_other in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
                 body = int(self.geom_body[g_other])
                 if body not in self.names:
@@ -91,10 +105,42 @@ class GraspManager:
                     touched[0].add(body)
                 elif g_finger in f2:
                     touched[1].add(body)
-        both = touched[0] & touched[1]
-        if not both:
-            return None
-        return min(both)  # deterministic if (unusually) two bodies qualify
+        return touched
+
+    def touched_by_both_fingers(self, arm: int) -> int | None:
+        """The graspable body whose geoms both finger pads of ``arm`` touch, if any."""
+        both = set.intersection(*self._touched(arm))
+        return min(both) if both else None  # min: deterministic if (unusually) two bodies qualify
+
+    def _gap(self, arm: int, free: int, body: int) -> float:
+        """How far the free pad ``free`` of ``arm`` is from ``body`` along its closing direction (m): the
+        nearest point of ``body``'s collision geoms must lie ahead of the pad, within 45 degrees of the line to
+        the other pad, and nearer than ``ARTICULATED_REACH``; ``inf`` when none does."""
+        m, d = self.cell.model, self.cell.data
+        pads = self.cell.arms[arm].finger_geoms
+        closing = d.geom_xpos[min(pads[1 - free])] - d.geom_xpos[min(pads[free])]
+        closing /= np.linalg.norm(closing)
+        geoms = [g for g in range(m.ngeom) if self.geom_body[g] == body and m.geom_contype[g] | m.geom_conaffinity[g]]
+        best, fromto = np.inf, np.zeros(6)
+        for pad in pads[free]:
+            for g in geoms:
+                dist = mujoco.mj_geomDistance(m, d, pad, g, ARTICULATED_REACH, fromto)
+                ahead = fromto[3:] - fromto[:3]
+                if dist < ARTICULATED_REACH and ahead @ closing >= np.cos(np.pi / 4) * np.linalg.norm(ahead):
+                    best = min(best, dist)
+        return best
+
+    def closed_on(self, arm: int) -> int | None:
+        """The graspable body a gripper that has just closed takes: the one both pads touch, else a part on a
+        joint that one pad touches with the other pad within ``ARTICULATED_REACH`` of it (see the module)."""
+        both = self.touched_by_both_fingers(arm)
+        if both is not None:
+            return both
+        for k, bodies in enumerate(self._touched(arm, sideways=True)):
+            for body in sorted(b for b in bodies if self.articulated[b]):
+                if self._gap(arm, 1 - k, body) < ARTICULATED_REACH:
+                    return body
+        return None
 
     def attach(self, arm: int, body: int) -> None:
         m, d = self.cell.model, self.cell.data

@@ -32,6 +32,7 @@ HINGE = "shoebox/hinge"
 LEN, WID, HGT, WALL = 0.34, 0.22, 0.07, 0.01  # box frame: x along the long side, hinge along +y (base: -y)
 LID_T = 0.008
 RIDGE = (0.03, 0.003, 0.012)  # half sizes of the grip ridge standing on the lid's free edge
+GRIP_RISE = 0.005  # the opener grips the ridge this far above its centre
 SHOE = np.array([0.07, 0.025, 0.022])  # shoe half sizes: 14 x 5 x 4.4 cm
 SHOE_Y = 0.04  # shoes lie at box y = -+0.04
 OPEN_ANGLES = np.radians([30, 60, 90, 104])
@@ -69,8 +70,9 @@ class TakeShoesOutOfBox(Task):
     state_joints = (HINGE,)
     # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22); 3 (a mat under the
     # drop spots) and 4 (the spots 6 cm from the box) were measured worse and withdrawn (README, "where the
-    # shoebox fails"); 5: the shoes go into a tray whose pose varies relative to the box
-    expert_version = 5
+    # shoebox fails"); 5: the shoes go into a tray whose pose varies relative to the box; 6: the opener's fingers
+    # close across the ridge, 5 mm above its centre (they used to close along it, end to end, with 1 cm to spare)
+    expert_version = 6
 
     def build(self, spec: mujoco.MjSpec, *, mirrored: bool) -> None:
         # The base box has its hinge at local +y; the mirrored box at -y (the hinge side decides the roles).
@@ -188,9 +190,10 @@ class TakeShoesOutOfBox(Task):
         # rows: (opener, taker)
         b_pos, b_rot = view.body_pos(BOX), view.body_mat(BOX)
         hinge = b_pos + b_rot @ np.array([0.0, WID / 2, HGT])
-        ridge = np.array([0.0, -(WID - 0.012), LID_T + RIDGE[2]])  # lid frame, from the hinge
+        # the grip point, lid frame from the hinge: 5 mm above the ridge's centre, so the fingertips clear the lid
+        ridge = np.array([0.0, -(WID - 0.012), LID_T + RIDGE[2] + GRIP_RISE])
         yaw = _grasp_yaw(b_rot)
-        pinch = top_down(yaw + np.pi / 2)  # fingers across the ridge (along the box's y)
+        pinch = top_down(yaw)  # fingers across the ridge: they open along the box's y
 
         def tab_grip(angle: float) -> tuple[np.ndarray, np.ndarray]:
             # the lid turns about the box's x axis: base frame, the free edge rises over towards +y
