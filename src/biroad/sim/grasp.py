@@ -9,8 +9,9 @@ The fingers close together (one actuator drives their mean opening), and the arm
 free object that one pad reaches first is pushed until the other pad meets it; a part on a hinge or a slide
 often cannot move that way (a lid's ridge pinched across, near closed), so a hand a few millimetres off its
 centre would stop with one pad on it and the other short of it. A real arm under impedance control gives
-way sideways and closes on it; here a part on a joint is taken when one pad touches it and the other is
-within ``ARTICULATED_REACH`` of it (the hand would have moved at most half that), welded where it is.
+way sideways and closes on it; here a part on a joint is taken when one pad presses on its side and the other
+is within ``ARTICULATED_REACH`` ahead of it along the fingers' travel (the hand would have moved at most half
+that), welded where it is. A pad standing on top of a part does not count, and free objects need both pads.
 """
 
 from __future__ import annotations
