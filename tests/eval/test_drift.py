@@ -46,9 +46,25 @@ def test_drift_separates_prediction_error_from_where_the_arms_went(shift):
     assert rows[1].arm_drift_cm == pytest.approx((100 * shift, 100 * shift), abs=0.3)
     if shift == 0.0:
         assert len(rows) == len(expert.keyposes)  # the replayed expert finishes the episode
+    # the replayed expert's grasps take (a 1 cm shift is within the plate's rim)
+    assert all(r.holding == r.expert_holding for r in rows) and any(any(r.expert_holding) for r in rows)
     table = drift_table(rows)
-    row0 = f"| k0 | 1 | {100 * shift:.1f} | {100 * shift:.1f} | 0.0 | k0 ({100 * shift:.1f}) |"
+    row0 = f"| k0 | 1 | {100 * shift:.1f} | {100 * shift:.1f} | 0.0 | k0 ({100 * shift:.1f}) | 1 / 1 |"
     assert "pick_up_plate / base" in table and row0 in table
+
+
+def test_drift_shows_the_step_whose_grasp_did_not_take():
+    seed = eval_episodes("pick_up_plate", "base", 1)[0]
+    expert = run_expert("pick_up_plate", role_config="base", seed=seed)
+    rows = closed_loop_drift(_Replay(expert.keyposes, 0.0), "pick_up_plate", "base", episodes=1)
+    grasp = next(r.step for r in rows if any(r.expert_holding))  # the first step after which the expert holds
+    high = expert.keyposes.copy()
+    high[grasp:, :, 2] += 0.10  # from the grasp on, every keypose 10 cm higher: the gripper closes in the air
+    rows = closed_loop_drift(_Replay(high, 0.0), "pick_up_plate", "base", episodes=1)
+    assert all(r.holding == r.expert_holding for r in rows[:grasp])
+    assert rows[grasp].expert_holding != rows[grasp].holding == (False, False)
+    line = next(x for x in drift_table(rows).splitlines() if x.startswith(f"| k{grasp} |"))
+    assert line.endswith("| 0 / 1 |")
 
 
 def test_drift_names_the_expert_step_a_lagging_closed_loop_is_at():
@@ -59,7 +75,7 @@ def test_drift_names_the_expert_step_a_lagging_closed_loop_is_at():
     assert rows[0].nearest_step == 0 and rows[1].nearest_step == 0 and rows[1].nearest_cm == pytest.approx(0, abs=1e-6)
     assert rows[2].nearest_step == 1  # one step behind the expert from here on
     k1 = next(line for line in drift_table(rows).splitlines() if line.startswith("| k1 |"))
-    assert k1.endswith("| k0 (0.0) |")
+    assert k1.endswith("| k0 (0.0) | 1 / 1 |")
 
 
 def test_drift_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tmp_path, capsys):

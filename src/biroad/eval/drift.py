@@ -54,6 +54,10 @@ class DriftStep:
     arm_drift_cm: tuple[float, float]  # the closed loop's arm positions vs the expert's, when predicting
     nearest_step: int = -1  # the expert's step whose keypose position the closed-loop prediction is nearest
     nearest_cm: float = float("nan")  # and the worse arm's distance to it
+    # after the step: whether each arm (left, right) holds something, in the closed loop and in the expert's run
+    # (a grasp that did not take shows here before it shows in the distances)
+    holding: tuple[bool, bool] = (False, False)
+    expert_holding: tuple[bool, bool] = (False, False)
 
     DISTANCES = ("teacher_forced_cm", "closed_loop_cm", "arm_drift_cm")
 
@@ -189,6 +193,9 @@ def closed_loop_drift(
                 teacher = predict(expert.observations[k], forced, instruction, seed, k)
                 closed = predict(obs, history, instruction, seed, k)
                 to_each = np.linalg.norm(closed[None, :, :3] - expert.keyposes[:, :, :3], axis=-1).max(-1) * 100
+                arm_drift = _cm(obs[C.PROPRIO][:, :3] - seen[k][:, :3])  # where the arms are when predicting
+                obs, _, terminated, truncated, _ = env.step(closed)
+                history.append(obs[C.PROPRIO])
                 rows.append(
                     DriftStep(
                         task=task,
@@ -197,19 +204,27 @@ def closed_loop_drift(
                         step=k,
                         teacher_forced_cm=_cm(teacher[:, :3] - target[:, :3]),
                         closed_loop_cm=_cm(closed[:, :3] - target[:, :3]),
-                        arm_drift_cm=_cm(obs[C.PROPRIO][:, :3] - seen[k][:, :3]),
+                        arm_drift_cm=arm_drift,
                         nearest_step=k if to_each[k] <= to_each.min() else int(to_each.argmin()),  # ties: own
                         nearest_cm=float(to_each.min()),
+                        holding=_holds(obs),
+                        expert_holding=_holds(expert.observations[k + 1]),
                     )
                 )
-                obs, _, terminated, truncated, _ = env.step(closed)
-                history.append(obs[C.PROPRIO])
                 if terminated or truncated:
                     break
     finally:
         env.close()
         expert_env.close()
     return rows
+
+
+def _holds(obs: dict[str, np.ndarray]) -> tuple[bool, bool]:
+    """Whether each arm (left, right) holds something: the last two entries of the observation's state."""
+    from biroad.sim import constants as C
+
+    left, right = obs[C.STATE][-2:] > 0.5
+    return bool(left), bool(right)
 
 
 def _cm(delta: np.ndarray) -> tuple[float, float]:
@@ -226,21 +241,27 @@ def drift_table(rows: list[DriftStep]) -> str:
     for (task, rc), steps in groups.items():
         n = len({r.seed for rs in steps.values() for r in rs})
         lines += [f"{task} / {rc}: {n} episode(s)", ""]
-        lines += ["| step | episodes | teacher-forced | closed loop | arm drift | closed loop nearest |"]
-        lines.append("|---|---|---|---|---|---|")
+        lines += [
+            "| step | episodes | teacher-forced | closed loop | arm drift | closed loop nearest | holds as the expert |"
+        ]
+        lines.append("|---|---|---|---|---|---|---|")
         for k in sorted(steps):
             rs = steps[k]
             cells = [np.median([max(getattr(r, f)) for r in rs]) for f in DriftStep.DISTANCES]
             near = Counter(r.nearest_step for r in rs).most_common(1)[0][0]
             near_cm = np.median([r.nearest_cm for r in rs])
+            same = sum(r.holding == r.expert_holding for r in rs)
             lines.append(
-                f"| k{k} | {len(rs)} | " + " | ".join(f"{c:.1f}" for c in cells) + f" | k{near} ({near_cm:.1f}) |"
+                f"| k{k} | {len(rs)} | "
+                + " | ".join(f"{c:.1f}" for c in cells)
+                + f" | k{near} ({near_cm:.1f}) | {same} / {len(rs)} |"
             )
         lines.append("")
     lines.append(
         "cells: median over episodes of the worse arm, cm; errors against the expert's keypose at that step. "
         "closed loop nearest: the expert step whose keypose the closed-loop prediction is nearest (most common "
         "over episodes), and the median distance to it; a row whose nearest step is not its own step repeats "
-        "or skips a keypose"
+        "or skips a keypose. holds as the expert: episodes in which, after the step, each arm holds something "
+        "exactly when the expert's does (a grasp that did not take)"
     )
     return "\n".join(lines)
