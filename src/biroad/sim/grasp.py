@@ -133,7 +133,8 @@ class GraspManager:
 
     def closed_on(self, arm: int) -> int | None:
         """The graspable body a gripper that has just closed takes: the one both pads touch, else a part on a
-        joint that one pad touches with the other pad within ``ARTICULATED_REACH`` of it (see the module)."""
+        joint that one pad presses on from the side with the other pad within ``ARTICULATED_REACH`` ahead of it
+        (see the module)."""
         both = self.touched_by_both_fingers(arm)
         if both is not None:
             return both
