@@ -193,3 +193,20 @@ def test_the_opener_takes_the_lid_with_its_fingers_a_little_off_the_ridge_and_no
     for offset in ([0, 0.025, 0], [0, -0.025, 0], [0, 0, 0.02], [0, 0, -0.03]):
         assert not held(offset), offset
     env.close()
+
+
+def test_only_a_part_on_a_joint_is_taken_with_one_pad_on_it(monkeypatch):
+    """A free object one pad presses on (a shoe) is not taken: the first pad pushes a free object onto the
+    second, so one that stops short is blocked, not grasped; a part on a joint (the lid) is."""
+    from biroad.sim.tasks import shoes
+
+    env = sim.make("take_shoes_out_of_box", cameras=())
+    env.reset(seed=0)
+    grasp, m = env.sim.grasp, env.sim.model
+    lid, shoe = m.body(shoes.LID).id, m.body(shoes.SHOES[0]).id
+    assert grasp.articulated[lid] and not grasp.articulated[shoe]
+    monkeypatch.setattr(grasp, "_gap", lambda arm, free, body: 0.0)  # the free pad right at it
+    for body, taken in ((shoe, None), (lid, lid)):
+        monkeypatch.setattr(grasp, "_touched", lambda arm, sideways=False, b=body: ({b}, set()))
+        assert grasp.closed_on(0) == taken
+    env.close()
