@@ -68,6 +68,8 @@ class GraspManager:
         self.holding: list[int | None] = [None, None]
         self.first_grasper: dict[int, int] = {}  # body -> the arm that attached it first this episode
         self.articulated = {b: _on_a_joint(m, b) for b in self.bodies}
+        colliding = (m.geom_contype | m.geom_conaffinity) != 0
+        self.collision_geoms = {b: np.flatnonzero((m.geom_bodyid == b) & colliding).tolist() for b in self.bodies}
 
     def reset(self) -> None:
         self.cell.data.eq_active[:] = self.cell.model.eq_active0
@@ -85,46 +87,51 @@ class GraspManager:
         """Arms holding ``body``."""
         return [arm for arm in (0, 1) if self.holding[arm] == body]
 
-    def _touched(self, arm: int, *, sideways: bool = False) -> tuple[set[int], set[int]]:
-        """The graspable bodies each finger pad of ``arm`` touches; with ``sideways``, only contacts whose
-        normal lies within 45 degrees of the line between the pads (a pad pressing on a part's side, not
-        standing on top of it)."""
+    def _pinch(self, arm: int) -> np.ndarray:
+        """The unit vector from ``arm``'s first finger pad to its second (the fingers' travel)."""
+        f1, f2 = self.cell.arms[arm].finger_geoms
+        line = self.cell.data.geom_xpos[min(f2)] - self.cell.data.geom_xpos[min(f1)]
+        return line / np.linalg.norm(line)
+
+    def _touched(self, arm: int) -> tuple[tuple[set[int], set[int]], tuple[set[int], set[int]]]:
+        """Per finger pad of ``arm``: the graspable bodies it touches, and those it presses on from the side
+        (a contact normal within 45 degrees of the fingers' travel, not a pad standing on top of it)."""
         d = self.cell.data
         f1, f2 = self.cell.arms[arm].finger_geoms
-        pinch = d.geom_xpos[min(f2)] - d.geom_xpos[min(f1)]
-        pinch /= np.linalg.norm(pinch)
+        pinch = self._pinch(arm)
         touched: tuple[set[int], set[int]] = (set(), set())
+        sideways: tuple[set[int], set[int]] = (set(), set())
         for i in range(d.ncon):
             c = d.contact[i]
-            if sideways and abs(c.frame[:3] @ pinch) < np.cos(np.pi / 4):
-                continue
+            side = abs(c.frame[:3] @ pinch) >= np.cos(np.pi / 4)
             for g_finger, g_other in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
                 body = int(self.geom_body[g_other])
                 if body not in self.names:
                     continue
-                if g_finger in f1:
-                    touched[0].add(body)
-                elif g_finger in f2:
-                    touched[1].add(body)
-        return touched
+                pad = 0 if g_finger in f1 else 1 if g_finger in f2 else None
+                if pad is not None:
+                    touched[pad].add(body)
+                    if side:
+                        sideways[pad].add(body)
+        return touched, sideways
+
+    @staticmethod
+    def _both(touched: tuple[set[int], set[int]]) -> int | None:
+        both = touched[0] & touched[1]
+        return min(both) if both else None  # min: deterministic if (unusually) two bodies qualify
 
     def touched_by_both_fingers(self, arm: int) -> int | None:
         """The graspable body whose geoms both finger pads of ``arm`` touch, if any."""
-        both = set.intersection(*self._touched(arm))
-        return min(both) if both else None  # min: deterministic if (unusually) two bodies qualify
+        return self._both(self._touched(arm)[0])
 
-    def _gap(self, arm: int, free: int, body: int) -> float:
-        """How far the free pad ``free`` of ``arm`` is from ``body`` along its closing direction (m): the
-        nearest point of ``body``'s collision geoms must lie ahead of the pad, within 45 degrees of the line to
-        the other pad, and nearer than ``ARTICULATED_REACH``; ``inf`` when none does."""
+    def _gap(self, arm: int, free: int, body: int, closing: np.ndarray) -> float:
+        """How far the free pad ``free`` of ``arm`` is from ``body`` along ``closing`` (its unit direction of
+        travel, m): the nearest point of ``body``'s collision geoms must lie ahead of the pad, within 45 degrees
+        of ``closing``, and nearer than ``ARTICULATED_REACH``; ``inf`` when none does."""
         m, d = self.cell.model, self.cell.data
-        pads = self.cell.arms[arm].finger_geoms
-        closing = d.geom_xpos[min(pads[1 - free])] - d.geom_xpos[min(pads[free])]
-        closing /= np.linalg.norm(closing)
-        geoms = [g for g in range(m.ngeom) if self.geom_body[g] == body and m.geom_contype[g] | m.geom_conaffinity[g]]
         best, fromto = np.inf, np.zeros(6)
-        for pad in pads[free]:
-            for g in geoms:
+        for pad in self.cell.arms[arm].finger_geoms[free]:
+            for g in self.collision_geoms[body]:
                 dist = mujoco.mj_geomDistance(m, d, pad, g, ARTICULATED_REACH, fromto)
                 ahead = fromto[3:] - fromto[:3]
                 if dist < ARTICULATED_REACH and ahead @ closing >= np.cos(np.pi / 4) * np.linalg.norm(ahead):
@@ -135,12 +142,15 @@ class GraspManager:
         """The graspable body a gripper that has just closed takes: the one both pads touch, else a part on a
         joint that one pad presses on from the side with the other pad within ``ARTICULATED_REACH`` ahead of it
         (see the module)."""
-        both = self.touched_by_both_fingers(arm)
+        touched, sideways = self._touched(arm)
+        both = self._both(touched)
         if both is not None:
             return both
-        for k, bodies in enumerate(self._touched(arm, sideways=True)):
+        pinch = self._pinch(arm)  # pad 0 closes along +pinch, pad 1 along -pinch
+        for k, bodies in enumerate(sideways):
+            free = 1 - k
             for body in sorted(b for b in bodies if self.articulated[b]):
-                if self._gap(arm, 1 - k, body) < ARTICULATED_REACH:
+                if self._gap(arm, free, body, pinch if free == 0 else -pinch) < ARTICULATED_REACH:
                     return body
         return None
 
