@@ -195,6 +195,43 @@ def test_the_opener_takes_the_lid_with_its_fingers_a_little_off_the_ridge_and_no
     env.close()
 
 
+@pytest.mark.parametrize("cfg", C.ROLE_CONFIGS)
+def test_the_taker_closes_its_fingers_across_each_shoe_which_lies_across_the_box(cfg):
+    """The shoes lie across the box, so the fingers close on a shoe's sides (5 cm apart), not on its top
+    (expert version 7; the fingers used to close along the 14 cm shoe with both pads standing on it)."""
+    from biroad.sim.geometry import quat_to_mat
+    from biroad.sim.tasks import shoes
+
+    env = sim.make("take_shoes_out_of_box", role_config=cfg, cameras=())
+    seed = EXPERT_SEEDS[0]
+    keyposes = sim.run_expert("take_shoes_out_of_box", role_config=cfg, seed=seed, env=env).keyposes
+    view, taker = env.sim.view, env.sim.view.arm(1)
+    shoe_ids = {env.sim.model.body(n).id for n in shoes.SHOES}
+
+    def play(offset=(0.0, 0.0, 0.0)) -> list[float]:
+        """The expert's episode, each shoe grasp keypose moved by ``offset`` (gripper frame): the finger
+        opening at each shoe the taker takes."""
+        env.reset(seed=seed)
+        for name in shoes.SHOES:  # lying across the box: the shoe's length along the box's y
+            assert abs(view.body_mat(name)[:, 0] @ view.body_mat(shoes.BOX)[:, 1]) > np.cos(np.radians(3))
+        openings = []
+        for action in keyposes:
+            before = env.sim.grasp.holding[taker]
+            if before is None and not action[taker, 7] and action[taker, 2] < C.TABLE_TOP_Z + 0.1:  # a grasp
+                action = action.copy()
+                action[taker, :3] += quat_to_mat(action[taker, 3:7]) @ np.asarray(offset)
+            env.step(action)
+            if before is None and env.sim.grasp.holding[taker] in shoe_ids:
+                openings.append(env.sim.cell.gripper_opening(taker))
+        return openings
+
+    openings = play()
+    assert len(openings) == 2 and np.allclose(openings, 2 * shoes.SHOE[1], atol=0.004), openings
+    assert len(play((0.0, 0.01, 0.0))) == 2  # a hand 1 cm off along the fingers' travel still takes them
+    assert play((0.0, 0.025, 0.0)) == []  # 2.5 cm off, one pad lands on the shoe's top: not taken
+    env.close()
+
+
 def test_only_a_part_on_a_joint_is_taken_with_one_pad_on_it(monkeypatch):
     """A free object one pad presses on (a shoe) is not taken: the first pad pushes a free object onto the
     second, so one that stops short is blocked, not grasped; a part on a joint (the lid) is."""

@@ -6,7 +6,8 @@ configuration: the box stands left of the centre with its hinge on its left side
 once past upright); the right arm (role 1, *taker*) lifts the two shoes out one by one and puts them
 down side by side in a low tray on the table to the right of the box. Reversed: the mirror image (a mirrored
 box; the tray is symmetric). The tray's pose varies relative to the box's (a few cm and degrees), so where the
-shoes go is read from the tray, not from the box.
+shoes go is read from the tray, not from the box. The shoes lie across the box and go down across the tray, so
+the taker's fingers close across a shoe (5 cm) and its hand, spread along the hinge, stays clear of the open lid.
 
 Success: both shoes lie outside the box, down (on the table or in the tray), and no gripper holds them.
 """
@@ -33,12 +34,13 @@ LEN, WID, HGT, WALL = 0.34, 0.22, 0.07, 0.01  # box frame: x along the long side
 LID_T = 0.008
 RIDGE = (0.03, 0.003, 0.012)  # half sizes of the grip ridge standing on the lid's free edge
 GRIP_RISE = 0.005  # the opener grips the ridge this far above its centre
-SHOE = np.array([0.07, 0.025, 0.022])  # shoe half sizes: 14 x 5 x 4.4 cm
-SHOE_Y = 0.04  # shoes lie at box y = -+0.04
+SHOE = np.array([0.07, 0.025, 0.022])  # shoe half sizes: 14 x 5 x 4.4 cm (x along the shoe)
+SHOE_X = 0.07  # the shoes lie across the box at box x = -+0.07
+SHOE_JITTER = (0.02, 0.015)  # each shoe's shift along the box and across it
 OPEN_ANGLES = np.radians([30, 60, 90, 104])
 # the tray: half sizes of its floor (x along the box), its rim's height and thickness; the shoes go down at
 # tray x = +-SPOT_X (tray frame, origin at the floor's bottom centre)
-TRAY_HALF = np.array([0.17, 0.065, 0.004])
+TRAY_HALF = np.array([0.17, 0.09, 0.004])  # the shoes lie across it, as in the box
 RIM_H, RIM_T = 0.02, 0.006
 SPOT_X = 0.08
 
@@ -71,8 +73,10 @@ class TakeShoesOutOfBox(Task):
     # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22); 3 (a mat under the
     # drop spots) and 4 (the spots 6 cm from the box) were measured worse and withdrawn (README, "where the
     # shoebox fails"); 5: the shoes go into a tray whose pose varies relative to the box; 6: the opener's fingers
-    # close across the ridge, 5 mm above its centre (they used to close along it, end to end, with 1 cm to spare)
-    expert_version = 6
+    # close across the ridge, 5 mm above its centre (they used to close along it, end to end, with 1 cm to spare);
+    # 7: the shoes lie across the box and the tray, so the taker's fingers close across a shoe (they used to
+    # close along the 14 cm shoe, which does not fit between them: both pads stood on its top)
+    expert_version = 7
 
     def build(self, spec: mujoco.MjSpec, *, mirrored: bool) -> None:
         # The base box has its hinge at local +y; the mirrored box at -y (the hinge side decides the roles).
@@ -120,7 +124,7 @@ class TakeShoesOutOfBox(Task):
             panel(tray, f"shoe_tray/side{side:+d}", (0, side * (ty - RIM_T / 2), rz), (tx, RIM_T / 2, rh), tint)
         spec.add_exclude(bodyname1="world", bodyname2=TRAY)
         for i, name in enumerate(SHOES):
-            shoe = spec.worldbody.add_body(name=name, pos=[0.5, 0.06 + (2 * i - 1) * SHOE_Y, C.TABLE_TOP_Z + 0.04])
+            shoe = spec.worldbody.add_body(name=name, pos=[0.5 + (2 * i - 1) * SHOE_X, 0.06, C.TABLE_TOP_Z + 0.04])
             shoe.add_freejoint(name=f"{name}/free")
             shoe.add_geom(
                 name=f"{name}/geom",
@@ -144,7 +148,7 @@ class TakeShoesOutOfBox(Task):
         return {
             "pos": np.array([rng.uniform(*BOX_X), rng.uniform(*BOX_Y), C.TABLE_TOP_Z]),
             "yaw": float(rng.uniform(*BOX_YAW)),
-            "shoe_x": rng.uniform(-0.05, 0.05, size=2),  # along the box
+            "shoe_x": rng.uniform(-SHOE_JITTER[0], SHOE_JITTER[0], size=2),  # along the box
             "colour": int(rng.integers(len(COLOURS))),
             "shoe_colour": int(rng.integers(len(SHOE_COLOURS))),
             # drawn after the box's and the shoes' (version 5), which stay as before for each seed
@@ -152,15 +156,17 @@ class TakeShoesOutOfBox(Task):
             "tray_gap": float(rng.uniform(*TRAY_GAP)),
             "tray_yaw": float(rng.uniform(*TRAY_YAW)),
             "tray_colour": int(rng.integers(len(TRAY_COLOURS))),
+            # drawn last (version 7), so the box, the tray and the colours stay as before for each seed
+            "shoe_y": rng.uniform(-SHOE_JITTER[1], SHOE_JITTER[1], size=2),  # across the box
         }
 
     def place(self, view: SceneView, scene: dict[str, Any]) -> None:
-        q = yaw_quat(scene["yaw"])
-        view.set_mocap_pose(BOX, scene["pos"], q)
+        view.set_mocap_pose(BOX, scene["pos"], yaw_quat(scene["yaw"]))
         view.set_joint_qpos(HINGE, 0.0)
+        across = yaw_quat(scene["yaw"] + np.pi / 2)  # a shoe's length along the box's y
         for i, name in enumerate(SHOES):
-            xy = _box_xy(scene, scene["shoe_x"][i], (2 * i - 1) * SHOE_Y)
-            view.set_free_pose(name, np.array([xy[0], xy[1], C.TABLE_TOP_Z + WALL + SHOE[2] + 0.001]), q)
+            xy = _box_xy(scene, (2 * i - 1) * SHOE_X + scene["shoe_x"][i], scene["shoe_y"][i])
+            view.set_free_pose(name, np.array([xy[0], xy[1], C.TABLE_TOP_Z + WALL + SHOE[2] + 0.001]), across)
             view.model.geom_rgba[view.model.geom(f"{name}/geom").id, :3] = SHOE_COLOURS[scene["shoe_colour"]]
         # beside the box's -y wall: the floor's bottom centre on the table
         t_xy = _box_xy(scene, scene["tray_dx"], -(WID / 2 + scene["tray_gap"] + TRAY_HALF[1]))
@@ -213,12 +219,15 @@ class TakeShoesOutOfBox(Task):
             yield np.stack([keypose_row(p, g, angle == OPEN_ANGLES[-1]), home])
         park = keypose_row([0.40, 0.50, 1.10], top_down(0.0), True)
 
-        down = top_down(yaw + np.pi / 2)  # fingers across the shoe
-        # the spots in the tray, on its floor (the first shoe to the spot on the box's +x side)
+        # fingers across the shoe, which lies across the box: they open along the box's x
+        down = top_down(yaw + np.pi / 2)
+        # the spots in the tray, on its floor; the shoes go down across it, turned to the tray's yaw
         t_pos, t_rot = view.body_pos(TRAY), view.body_mat(TRAY)
         drops = [t_pos + t_rot @ np.array([sx, 0.0, 2 * TRAY_HALF[2]]) for sx in (SPOT_X, -SPOT_X)]
-        # the shoe nearer the taker first
-        for name, drop in zip(sorted(SHOES, key=lambda n: self._local(view, view.body_pos(n))[1]), drops, strict=True):
+        put = top_down(_grasp_yaw(t_rot) + np.pi / 2)
+        # the shoe on the box's +x side first, to the spot on that side
+        order = sorted(SHOES, key=lambda n: -self._local(view, view.body_pos(n))[0])
+        for name, drop in zip(order, drops, strict=True):
             shoe = view.body_pos(name)
             grasp = shoe + [0.0, 0.0, SHOE[2] - 0.015]
             above = grasp + [0.0, 0.0, 0.10]
@@ -226,5 +235,5 @@ class TakeShoesOutOfBox(Task):
             yield np.stack([park, keypose_row(grasp, down, False)])  # down to the shoe, and close
             yield np.stack([park, keypose_row(above, down, False)])
             low = drop + [0.0, 0.0, SHOE[2] + 0.015 + (SHOE[2] - 0.015)]
-            yield np.stack([park, keypose_row(low + [0.0, 0.0, 0.08], down, False)])  # over the spot, then down
-            yield np.stack([park, keypose_row(low, down, True)])  # and let go
+            yield np.stack([park, keypose_row(low + [0.0, 0.0, 0.08], put, False)])  # over the spot, then down
+            yield np.stack([park, keypose_row(low, put, True)])  # and let go
