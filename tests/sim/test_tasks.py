@@ -244,6 +244,6 @@ def test_only_a_part_on_a_joint_is_taken_with_one_pad_on_it(monkeypatch):
     assert grasp.articulated[lid] and not grasp.articulated[shoe]
     monkeypatch.setattr(grasp, "_gap", lambda arm, free, body, closing: 0.0)  # the free pad right at it
     for body, taken in ((shoe, None), (lid, lid)):  # pad 0 presses on its side, pad 1 touches nothing
-        monkeypatch.setattr(grasp, "_touched", lambda arm, b=body: (({b}, set()), ({b}, set())))
+        monkeypatch.setattr(grasp, "_touched", lambda arm, pinch, b=body: (({b}, set()), ({b}, set())))
         assert grasp.closed_on(0) == taken
     env.close()

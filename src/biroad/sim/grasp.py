@@ -93,12 +93,11 @@ class GraspManager:
         line = self.cell.data.geom_xpos[min(f2)] - self.cell.data.geom_xpos[min(f1)]
         return line / np.linalg.norm(line)
 
-    def _touched(self, arm: int) -> tuple[tuple[set[int], set[int]], tuple[set[int], set[int]]]:
+    def _touched(self, arm: int, pinch: np.ndarray) -> tuple[tuple[set[int], set[int]], tuple[set[int], set[int]]]:
         """Per finger pad of ``arm``: the graspable bodies it touches, and those it presses on from the side
-        (a contact normal within 45 degrees of the fingers' travel, not a pad standing on top of it)."""
+        (a contact normal within 45 degrees of ``pinch``, the fingers' travel; not a pad standing on top of it)."""
         d = self.cell.data
         f1, f2 = self.cell.arms[arm].finger_geoms
-        pinch = self._pinch(arm)
         touched: tuple[set[int], set[int]] = (set(), set())
         sideways: tuple[set[int], set[int]] = (set(), set())
         for i in range(d.ncon):
@@ -122,7 +121,7 @@ class GraspManager:
 
     def touched_by_both_fingers(self, arm: int) -> int | None:
         """The graspable body whose geoms both finger pads of ``arm`` touch, if any."""
-        return self._both(self._touched(arm)[0])
+        return self._both(self._touched(arm, self._pinch(arm))[0])
 
     def _gap(self, arm: int, free: int, body: int, closing: np.ndarray) -> float:
         """How far the free pad ``free`` of ``arm`` is from ``body`` along ``closing`` (its unit direction of
@@ -142,11 +141,11 @@ class GraspManager:
         """The graspable body a gripper that has just closed takes: the one both pads touch, else a part on a
         joint that one pad presses on from the side with the other pad within ``ARTICULATED_REACH`` ahead of it
         (see the module)."""
-        touched, sideways = self._touched(arm)
+        pinch = self._pinch(arm)  # pad 0 closes along +pinch, pad 1 along -pinch
+        touched, sideways = self._touched(arm, pinch)
         both = self._both(touched)
         if both is not None:
             return both
-        pinch = self._pinch(arm)  # pad 0 closes along +pinch, pad 1 along -pinch
         for k, bodies in enumerate(sideways):
             free = 1 - k
             for body in sorted(b for b in bodies if self.articulated[b]):
