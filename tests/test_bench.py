@@ -82,6 +82,26 @@ def test_trainings_side_by_side_finish_every_run(tmp_path, capsys):
     assert "-- train" not in capsys.readouterr().out
 
 
+def test_training_seeds_add_runs_and_keep_those_already_trained(tmp_path, capsys):
+    exp = Experiment(**{**TINY, "methods": (FLOW,)})
+    with pytest.raises(ValueError, match=r"seeds must be distinct whole numbers >= 0.*got \[1, 1\]"):
+        run_experiment(exp, tmp_path, workers=1, seeds=[1, 1])
+    run_experiment(exp, tmp_path, workers=1, progress=False)  # the experiment's own seed, 0
+    folder = tmp_path / "tiny"
+    seed0 = folder / "runs" / "3dfa-2_1"
+    weights = {p.name: p.read_bytes() for p in (seed0 / "checkpoints").rglob("*.safetensors")}
+    res = run_experiment(exp, tmp_path, workers=1, progress=True, seeds=(0, 1))
+    out = capsys.readouterr().out
+    # only the new seed is trained and it gets a folder of its own; seed 0's run is the one already there
+    assert out.count("-- train") == 1 and "-- train 3DFA at 2_1, seed 1" in out
+    assert {p.name: p.read_bytes() for p in (seed0 / "checkpoints").rglob("*.safetensors")} == weights
+    assert json.loads((folder / "runs" / "3dfa-2_1-seed1" / "config.json").read_text())["train"]["seed"] == 1
+    assert sorted(r.train_seed for r in res.records) == [0, 0, 1, 1]
+    assert sorted(r.train_seed for r in Results.load(folder / "results.json").records) == [0, 0, 1, 1]
+    # one task: Mean is the mean over both seeds and both configurations
+    assert res.metrics("3DFA", "2_1").mean == pytest.approx(sum(r.rate for r in res.records) / 4)
+
+
 def test_every_named_experiment_has_distinct_method_names():
     from biroad.policies import make_policy
     from biroad.train import TrainConfig, method_label

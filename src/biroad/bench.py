@@ -3,7 +3,8 @@
 Each experiment writes into ``<root>/<name>/``::
 
     data/                 train.zarr, val.zarr (biroad collect)
-    runs/<method>-<comp>/ one training run per method and composition
+    runs/<method>-<comp>/ one training run per method and composition (``-seed<S>`` appended for a
+                          training seed other than the experiment's, ``biroad bench NAME --seeds``)
     eval/<method>-<comp>/ its evaluation records and results
     results.json          every method and composition together (the results-file schema)
     report/               summary and per-task tables (Markdown, LaTeX, TSV) and the bar plot
@@ -18,7 +19,9 @@ given ``jobs``, not across values of it.
 
 Every stage resumes: collection and evaluation continue where they stopped, a finished training run is
 skipped and an unfinished one resumed. Running the same command again therefore only does what is
-missing, and then prints the tables.
+missing, and then prints the tables. Training seeds (``seeds``) add runs on the same pool and evaluation
+episodes: the tables then give each number as the mean over seeds, with intervals over seeds and episodes.
+Adding a seed later keeps every run already there.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import json
 import os
 import re
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -139,6 +143,19 @@ def _slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
 
 
+def _check_seeds(seeds: int | Sequence[int]) -> tuple[int, ...]:
+    """The training seeds as a tuple of distinct whole numbers, or a ValueError that says what was expected."""
+    seeds = (seeds,) if isinstance(seeds, int) else tuple(seeds)
+    bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+    if not seeds or bad or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must be distinct whole numbers >= 0, at least one (e.g. 0 1 2), got {list(seeds)}")
+    return seeds
+
+
+def _seed_note(seed: int, seeds: tuple[int, ...]) -> str:
+    return f", seed {seed}" if len(seeds) > 1 else ""
+
+
 def _done_steps(run_dir: Path) -> int:
     last = run_dir / "last.json"
     return json.loads(last.read_text())["step"] if last.is_file() else 0
@@ -166,14 +183,14 @@ def _train_side_by_side(todo: list, jobs: int, timings: dict[str, float], save_t
     say(f"   {len(todo)} trainings, {jobs} at a time, {threads} thread(s) each")
     with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
         futures = {
-            pool.submit(_train_job, replace(tcfg, progress=False), threads): (label, key, comp)
-            for label, key, comp, _, tcfg in todo
+            pool.submit(_train_job, replace(tcfg, progress=False), threads): (label, key, comp, tcfg.seed)
+            for label, key, comp, _, _, tcfg in todo
         }
         for fut in as_completed(futures):
-            label, key, comp = futures[fut]
+            label, key, comp, seed = futures[fut]
             timings[f"train/{key}"] = timings.get(f"train/{key}", 0.0) + fut.result()
             save_timings()
-            say(f"   trained {label} at {comp} in {timings[f'train/{key}'] / 60:.1f} min")
+            say(f"   trained {label} at {comp} (seed {seed}) in {timings[f'train/{key}'] / 60:.1f} min")
 
 
 def run_experiment(
@@ -186,9 +203,11 @@ def run_experiment(
     eval_episodes: int | None = None,
     tasks: tuple[str, ...] | None = None,
     jobs: int = 1,
+    seeds: Sequence[int] | None = None,
 ) -> Results:
     """Run (or resume) ``exp`` under ``root``; returns the combined results and writes the report.
-    ``jobs > 1`` trains that many runs at a time, each in its own process with its share of the cores."""
+    ``jobs > 1`` trains that many runs at a time, each in its own process with its share of the cores.
+    ``seeds``: the training seeds of every method and composition (default: the experiment's one seed)."""
     from biroad.data import CollectConfig, StoreError, collect, store_path
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
@@ -199,6 +218,7 @@ def run_experiment(
 
     if not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a positive number of trainings side by side, got {jobs!r}")
+    seeds = _check_seeds(exp.seed if seeds is None else seeds)
     folder = Path(root) / exp.name
     folder.mkdir(parents=True, exist_ok=True)
     tasks = tuple(tasks or exp.tasks or list_tasks())
@@ -240,52 +260,53 @@ def run_experiment(
             f"{err}. The experiment's pool under {folder} no longer matches this code: run the experiment under "
             "another results folder (--root NEW); the runs and results already under this one stay as they are"
         ) from err
-    plans = []  # (label, key, composition, run folder, training config)
-    for comp in exp.compositions:
-        for spec in exp.methods:
-            from biroad.policies import make_policy
+    plans = []  # (label, key, composition, seed, run folder, training config)
+    from biroad.policies import make_policy
 
-            tcfg = TrainConfig(
-                data=str(store_path(data, "train")),
-                val=str(store_path(data, "val")),
-                out="",
-                policy=spec.policy,
-                preset=exp.preset,
-                policy_overrides=dict(spec.overrides),
-                composition=comp,
-                tasks=tasks,
-                augment=spec.augment,
-                oversample=spec.oversample,
-                steps=steps,
-                batch_size=exp.batch_size,
-                val_every=exp.val_every,
-                ckpt_every=exp.val_every,
-                seed=exp.seed,
-                progress=progress,
-            )
-            label = method_label(spec.policy, make_policy(spec.policy, "debug", **spec.overrides).config, tcfg)
-            key = f"{_slug(label)}-{comp}"
-            run_dir = folder / "runs" / key
-            plans.append((label, key, comp, run_dir, replace(tcfg, out=str(run_dir))))
+    # a composition's methods of one seed next to each other: trained side by side, they share the machine alike
+    for comp, seed, spec in ((c, s, m) for c in exp.compositions for s in seeds for m in exp.methods):
+        tcfg = TrainConfig(
+            data=str(store_path(data, "train")),
+            val=str(store_path(data, "val")),
+            out="",
+            policy=spec.policy,
+            preset=exp.preset,
+            policy_overrides=dict(spec.overrides),
+            composition=comp,
+            tasks=tasks,
+            augment=spec.augment,
+            oversample=spec.oversample,
+            steps=steps,
+            batch_size=exp.batch_size,
+            val_every=exp.val_every,
+            ckpt_every=exp.val_every,
+            seed=seed,
+            progress=progress,
+        )
+        label = method_label(spec.policy, make_policy(spec.policy, "debug", **spec.overrides).config, tcfg)
+        # the experiment's own seed keeps the folder it always had, so adding seeds reuses its runs
+        key = f"{_slug(label)}-{comp}" + ("" if seed == exp.seed else f"-seed{seed}")
+        run_dir = folder / "runs" / key
+        plans.append((label, key, comp, seed, run_dir, replace(tcfg, out=str(run_dir))))
     todo = []
     for plan in plans:
-        label, _, comp, run_dir, tcfg = plan
+        label, _, comp, seed, run_dir, tcfg = plan
         total = tcfg.resolved().steps
         if _done_steps(run_dir) < total:
-            say(f"-- train {label} at {comp} ({total} steps, {exp.preset} preset)")
+            say(f"-- train {label} at {comp}{_seed_note(seed, seeds)} ({total} steps, {exp.preset} preset)")
             todo.append(plan)
     if jobs > 1 and len(todo) > 1:
         _train_side_by_side(todo, jobs, timings, save_timings, say)
     else:
-        for _, key, _, run_dir, tcfg in todo:
+        for _, key, _, _, run_dir, tcfg in todo:
             timed(f"train/{key}", lambda tcfg=tcfg, run_dir=run_dir: train(tcfg, resume=_done_steps(run_dir) > 0))
     combined = Results(tasks=list(tasks))
-    for label, key, comp, run_dir, _ in plans:
+    for label, key, comp, seed, run_dir, _ in plans:
         resolve_checkpoint(run_dir)
-        say(f"-- evaluate {label} at {comp} ({n_eval} + {n_eval} episodes per family)")
+        say(f"-- evaluate {label} at {comp}{_seed_note(seed, seeds)} ({n_eval} + {n_eval} episodes per family)")
         res = timed(
             f"eval/{key}",
-            lambda run_dir=run_dir, key=key, label=label, comp=comp: evaluate(
+            lambda run_dir=run_dir, key=key, label=label, comp=comp, seed=seed: evaluate(
                 EvalConfig(
                     checkpoint=str(run_dir),
                     out=str(folder / "eval" / key),
@@ -294,7 +315,7 @@ def run_experiment(
                     workers=workers,
                     method=label,
                     composition=comp,
-                    train_seed=exp.seed,
+                    train_seed=seed,
                     progress=progress,
                 )
             ),

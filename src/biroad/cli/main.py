@@ -250,6 +250,7 @@ def _bench(args: argparse.Namespace) -> int:
         eval_episodes=args.episodes,
         tasks=tuple(args.tasks) if args.tasks else None,
         jobs=args.jobs,
+        seeds=args.seeds,
     )
     return 0
 
@@ -463,6 +464,14 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--steps", type=int, default=None, help="training steps (default: the experiment's)")
     be.add_argument("--episodes", type=int, default=None, help="evaluation episodes per task and configuration")
     be.add_argument("--tasks", nargs="+", default=None, help="restrict to these tasks")
+    be.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="training seeds of every method and composition (default: the experiment's, 0); each number of the "
+        "tables is then the mean over seeds, with intervals over seeds and episodes. Runs already trained are kept",
+    )
     be.add_argument("--no-progress", action="store_true")
     be.set_defaults(func=_bench)
 
