@@ -89,12 +89,15 @@ def test_training_seeds_add_runs_and_keep_those_already_trained(tmp_path, capsys
     run_experiment(exp, tmp_path, workers=1, progress=False)  # the experiment's own seed, 0
     folder = tmp_path / "tiny"
     seed0 = folder / "runs" / "3dfa-2_1"
-    weights = {p.name: p.read_bytes() for p in (seed0 / "checkpoints").rglob("*.safetensors")}
+    weights = {p.relative_to(seed0): p.read_bytes() for p in (seed0 / "checkpoints").rglob("*.safetensors")}
     res = run_experiment(exp, tmp_path, workers=1, progress=True, seeds=(0, 1))
     out = capsys.readouterr().out
     # only the new seed is trained and it gets a folder of its own; seed 0's run is the one already there
     assert out.count("-- train") == 1 and "-- train 3DFA at 2_1, seed 1" in out
-    assert {p.name: p.read_bytes() for p in (seed0 / "checkpoints").rglob("*.safetensors")} == weights
+    assert (
+        weights
+        and {p.relative_to(seed0): p.read_bytes() for p in (seed0 / "checkpoints").rglob("*.safetensors")} == weights
+    )
     assert json.loads((folder / "runs" / "3dfa-2_1-seed1" / "config.json").read_text())["train"]["seed"] == 1
     assert sorted(r.train_seed for r in res.records) == [0, 0, 1, 1]
     assert sorted(r.train_seed for r in Results.load(folder / "results.json").records) == [0, 0, 1, 1]

@@ -190,7 +190,7 @@ def _train_side_by_side(todo: list, jobs: int, timings: dict[str, float], save_t
             label, key, comp, seed = futures[fut]
             timings[f"train/{key}"] = timings.get(f"train/{key}", 0.0) + fut.result()
             save_timings()
-            say(f"   trained {label} at {comp} (seed {seed}) in {timings[f'train/{key}'] / 60:.1f} min")
+            say(f"   trained {label} at {comp}, seed {seed}, in {timings[f'train/{key}'] / 60:.1f} min")
 
 
 def run_experiment(
@@ -211,6 +211,7 @@ def run_experiment(
     from biroad.data import CollectConfig, StoreError, collect, store_path
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
+    from biroad.policies import make_policy
     from biroad.sim import list_tasks
     from biroad.train import TrainConfig, train
     from biroad.train.checkpoint import resolve_checkpoint
@@ -261,8 +262,6 @@ def run_experiment(
             "another results folder (--root NEW); the runs and results already under this one stay as they are"
         ) from err
     plans = []  # (label, key, composition, seed, run folder, training config)
-    from biroad.policies import make_policy
-
     # a composition's methods of one seed next to each other: trained side by side, they share the machine alike
     for comp, seed, spec in ((c, s, m) for c in exp.compositions for s in seeds for m in exp.methods):
         tcfg = TrainConfig(
