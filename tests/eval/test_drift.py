@@ -10,7 +10,14 @@ import torch
 
 from biroad.cli.main import main
 from biroad.data import eval_episodes
-from biroad.eval.drift import closed_loop_drift, drift_table, expert_handoff, handoff_table
+from biroad.eval.drift import (
+    closed_loop_drift,
+    drift_table,
+    expert_handoff,
+    first_moves,
+    first_moves_table,
+    handoff_table,
+)
 from biroad.sim import run_expert
 
 
@@ -154,3 +161,32 @@ def test_handoff_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, 
     assert threads == [1]
     assert main([*args, "--expert-steps", "0", "--out", str(out)]) == 2
     assert "--overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("swap", [False, True])
+def test_first_moves_tell_an_arm_that_takes_the_other_arms_part(swap):
+    seed = eval_episodes("pick_up_plate", "reversed", 1)[0]
+    first = run_expert("pick_up_plate", role_config="reversed", seed=seed).keyposes[0]
+    sent = first[::-1] if swap else first  # each arm sent to the other's first target, or to its own
+    (row,) = first_moves(_Replay(sent[None], 0.0), "pick_up_plate", "reversed", episodes=1)
+    apart = float(np.linalg.norm(first[0, :3] - first[1, :3]) * 100)
+    assert row.seed == seed and row.targets_apart_cm == pytest.approx(apart) and apart > 10
+    own, other = ((apart, apart), (0.0, 0.0)) if swap else ((0.0, 0.0), (apart, apart))
+    assert row.own_cm == pytest.approx(own, abs=1e-6) and row.other_cm == pytest.approx(other, abs=1e-6)
+    assert row.takes_other_part == (swap, swap) and row.to_dict()["takes_other_part"] == (swap, swap)
+    table = first_moves_table([row])
+    n = int(swap)
+    assert f"| pick_up_plate / reversed | 1 | {own[0]:.1f} / {other[0]:.1f} |" in table
+    assert table.splitlines()[2].endswith(f"| {apart:.1f} | {n} / 1 | {n} / 1 |")
+
+
+def test_roles_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tmp_path, capsys):
+    out = tmp_path / "roles.json"
+    args = ["roles", str(tiny_run), "--tasks", "handover", "--episodes", "2", "--out", str(out)]
+    assert main(args) == 0
+    table = capsys.readouterr().out
+    assert "| handover / base | 2 |" in table and "| handover / reversed | 2 |" in table
+    rows = json.loads(out.read_text())
+    assert [r["role_config"] for r in rows] == ["base", "base", "reversed", "reversed"]
+    assert all(len(r["own_cm"]) == 2 and len(r["takes_other_part"]) == 2 for r in rows)
+    assert main(args) == 2 and "--overwrite" in capsys.readouterr().err

@@ -236,6 +236,15 @@ def _handoff(args: argparse.Namespace) -> int:
     return _over_episodes(args, rows_of, handoff_table)
 
 
+def _roles(args: argparse.Namespace) -> int:
+    from biroad.eval.drift import first_moves, first_moves_table
+
+    def rows_of(policy, task: str, rc: str) -> list:
+        return first_moves(policy, task, rc, episodes=args.episodes)
+
+    return _over_episodes(args, rows_of, first_moves_table)
+
+
 def _bench(args: argparse.Namespace) -> int:
     from biroad.bench import EXPERIMENTS, run_experiment
 
@@ -447,6 +456,22 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     ho.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
     ho.set_defaults(func=_handoff)
+
+    ro = sub.add_parser(
+        "roles",
+        help="which arm takes which part: each arm's first keypose against the expert's, per task and configuration",
+        description="For evaluation episodes, send each arm where the checkpoint's first keypose says and compare it "
+        "with the expert's first keypose for that arm and for the other: an arm sent nearer the other's target does "
+        "the other's part (e.g. plays the base roles in a reversed episode after base-heavy training).",
+    )
+    ro.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
+    ro.add_argument("--tasks", nargs="+", required=True, help="task names")
+    ro.add_argument("--configs", nargs="+", default=list(ROLE_CONFIGS), choices=ROLE_CONFIGS)
+    ro.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task and configuration")
+    ro.add_argument("--out", default=None, help="also write the rows as JSON here")
+    ro.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    ro.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
+    ro.set_defaults(func=_roles)
 
     from biroad.bench import EXPERIMENTS
 

@@ -18,6 +18,14 @@ do itself (``biroad handoff``)::
     rows = expert_handoff(load_policy("runs/x"), "take_shoes_out_of_box", "base", expert_steps=[0, 8, 9, 11])
     print(handoff_table(rows))
 
+``first_moves`` asks who does what: where each arm is sent first in an evaluation episode, against the
+expert's first keypose for that arm and for the other. An arm sent nearer the other arm's target than its own is
+doing the other's part, as a policy that learnt "the left arm opens" from base-heavy data does in a reversed
+episode (``biroad roles``)::
+
+    rows = first_moves(load_policy("runs/x"), "put_bottle_in_fridge", "reversed", episodes=10)
+    print(first_moves_table(rows))
+
 The closed loop uses the evaluation's seeds, noise and step limit, so it is the episode ``biroad eval``
 rolls out. Steps are compared by index: once a closed loop repeats or skips a keypose, its later steps no
 longer line up with the expert's. Each row therefore also names the expert step whose keypose the closed-loop
@@ -38,7 +46,17 @@ import numpy as np
 
 from biroad.eval.rollout import predict_keypose
 
-__all__ = ["DriftStep", "Handoff", "closed_loop_drift", "drift_table", "expert_handoff", "handoff_table"]
+__all__ = [
+    "DriftStep",
+    "FirstMove",
+    "Handoff",
+    "closed_loop_drift",
+    "drift_table",
+    "expert_handoff",
+    "first_moves",
+    "first_moves_table",
+    "handoff_table",
+]
 
 
 @dataclass(frozen=True)
@@ -78,6 +96,84 @@ class Handoff:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+@dataclass(frozen=True)
+class FirstMove:
+    """The first keypose of one evaluation episode; distances are per arm (left, right), cm."""
+
+    task: str
+    role_config: str
+    seed: int
+    own_cm: tuple[float, float]  # each arm's position against the expert's first keypose for that arm
+    other_cm: tuple[float, float]  # and against the expert's first keypose for the other arm
+    targets_apart_cm: float  # the expert's two first positions from each other
+
+    @property
+    def takes_other_part(self) -> tuple[bool, bool]:
+        """Per arm: sent nearer the other arm's first target than to its own."""
+        return self.other_cm[0] < self.own_cm[0], self.other_cm[1] < self.own_cm[1]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "takes_other_part": self.takes_other_part}
+
+
+def first_moves(policy: Any, task: str, role_config: str, *, episodes: int = 10) -> list[FirstMove]:
+    """Where ``policy`` sends each arm first in the first ``episodes`` evaluation episodes of ``task`` /
+    ``role_config`` (the evaluation's observation, noise and seed), against the expert's first keypose of each
+    arm: which arm takes which part. Episodes the expert fails are left out with a warning."""
+    from biroad.sim import constants as C
+
+    env, expert_env = _envs(policy, task, role_config, max_steps=1)
+    rows: list[FirstMove] = []
+    try:
+        for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
+            obs, _ = env.reset(seed=seed)
+            sent = predict_keypose(policy, obs, [obs[C.PROPRIO]] * policy.nhist, expert.instruction, seed, 0)
+            target = expert.keyposes[0]
+            rows.append(
+                FirstMove(
+                    task=task,
+                    role_config=role_config,
+                    seed=int(seed),
+                    own_cm=_cm(sent[:, :3] - target[:, :3]),
+                    other_cm=_cm(sent[:, :3] - target[::-1, :3]),
+                    targets_apart_cm=float(np.linalg.norm(target[0, :3] - target[1, :3]) * 100),
+                )
+            )
+    finally:
+        env.close()
+        expert_env.close()
+    return rows
+
+
+def first_moves_table(rows: list[FirstMove]) -> str:
+    """A Markdown table, one row per task and configuration: medians over episodes, and how many episodes sent
+    each arm nearer the other arm's first target than its own."""
+    groups: dict[tuple[str, str], list[FirstMove]] = defaultdict(list)
+    for r in rows:
+        groups[(r.task, r.role_config)].append(r)
+    lines = [
+        "| task / config | episodes | left: own / other's target, cm | right: own / other's, cm | targets apart, cm "
+        "| left takes the right's part | right takes the left's part |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for (task, rc), group in groups.items():
+        med = {k: np.median([getattr(r, k) for r in group], axis=0) for k in ("own_cm", "other_cm")}
+        takes = np.array([r.takes_other_part for r in group]).sum(0)
+        n = len(group)
+        lines.append(
+            f"| {task} / {rc} | {n} | {med['own_cm'][0]:.1f} / {med['other_cm'][0]:.1f} | {med['own_cm'][1]:.1f} / "
+            f"{med['other_cm'][1]:.1f} | {np.median([r.targets_apart_cm for r in group]):.1f} | {takes[0]} / {n} | "
+            f"{takes[1]} / {n} |"
+        )
+    lines += [
+        "",
+        "each arm's first keypose (medians over episodes) against the expert's first keypose for it and for the other "
+        "arm; an arm nearer the other's target does the other's part (a policy that plays the base roles in reversed "
+        "episodes). One keypose: a policy may still correct itself later",
+    ]
+    return "\n".join(lines)
 
 
 def _expert_paths(task: str, role_config: str, episodes: int, env: Any):
