@@ -273,6 +273,25 @@ def _tasks(args: argparse.Namespace) -> int:
     return 0
 
 
+def _episode_diagnostic(
+    sub, name: str, *, help: str, description: str, episodes: int, max_steps: bool = True, out_help: str = ""
+) -> argparse.ArgumentParser:
+    """The parser of a diagnostic that rolls a checkpoint out on evaluation episodes (``_over_episodes``)."""
+    from biroad.sim.constants import ROLE_CONFIGS
+
+    parser = sub.add_parser(name, help=help, description=description)
+    parser.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
+    parser.add_argument("--tasks", nargs="+", required=True, help="task names")
+    parser.add_argument("--configs", nargs="+", default=list(ROLE_CONFIGS), choices=ROLE_CONFIGS)
+    parser.add_argument("--episodes", type=int, default=episodes, help="evaluation episodes per task and configuration")
+    if max_steps:
+        parser.add_argument("--max-steps", type=int, default=25)
+    parser.add_argument("--out", default=None, help=out_help or "also write the rows as JSON here")
+    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    parser.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
+    return parser
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="biroad",
@@ -421,56 +440,41 @@ def build_parser() -> argparse.ArgumentParser:
     ke.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
     ke.set_defaults(func=_keypose_errors)
 
-    dr = sub.add_parser(
+    dr = _episode_diagnostic(
+        sub,
         "drift",
         help="teacher-forced against closed-loop keypose errors of a checkpoint, per step of evaluation episodes",
         description="Run evaluation episodes twice: predicting from the expert's observations (teacher-forced) "
         "and in closed loop, and print per step how far each prediction is from the expert's keypose and how "
         "far the arms have drifted from the expert's path.",
+        episodes=5,
+        out_help="also write the per-step rows as JSON here",
     )
-    dr.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
-    dr.add_argument("--tasks", nargs="+", required=True, help="task names")
-    dr.add_argument("--configs", nargs="+", default=list(ROLE_CONFIGS), choices=ROLE_CONFIGS)
-    dr.add_argument("--episodes", type=int, default=5, help="evaluation episodes per task and configuration")
-    dr.add_argument("--max-steps", type=int, default=25)
-    dr.add_argument("--out", default=None, help="also write the per-step rows as JSON here")
-    dr.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    dr.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
     dr.set_defaults(func=_drift)
 
-    ho = sub.add_parser(
+    ho = _episode_diagnostic(
+        sub,
         "handoff",
         help="success of a checkpoint when the expert plays the first k keyposes of each episode",
         description="Roll evaluation episodes out with the scripted expert playing the first k keyposes and the "
         "policy the rest, for each k of --expert-steps: success jumps at the keypose the policy cannot play.",
+        episodes=20,
     )
-    ho.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
-    ho.add_argument("--tasks", nargs="+", required=True, help="task names")
-    ho.add_argument("--configs", nargs="+", default=list(ROLE_CONFIGS), choices=ROLE_CONFIGS)
     ho.add_argument(
         "--expert-steps", nargs="+", type=int, required=True, metavar="K", help="keyposes the expert plays, e.g. 0 4 8"
     )
-    ho.add_argument("--episodes", type=int, default=20, help="evaluation episodes per task and configuration")
-    ho.add_argument("--max-steps", type=int, default=25)
-    ho.add_argument("--out", default=None, help="also write the rows as JSON here")
-    ho.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    ho.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
     ho.set_defaults(func=_handoff)
 
-    ro = sub.add_parser(
+    ro = _episode_diagnostic(
+        sub,
         "roles",
         help="which arm takes which part: each arm's first keypose against the expert's, per task and configuration",
         description="For evaluation episodes, send each arm where the checkpoint's first keypose says and compare it "
         "with the expert's first keypose for that arm and for the other: an arm sent nearer the other's target does "
         "the other's part (e.g. plays the base roles in a reversed episode after base-heavy training).",
+        episodes=10,
+        max_steps=False,
     )
-    ro.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
-    ro.add_argument("--tasks", nargs="+", required=True, help="task names")
-    ro.add_argument("--configs", nargs="+", default=list(ROLE_CONFIGS), choices=ROLE_CONFIGS)
-    ro.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task and configuration")
-    ro.add_argument("--out", default=None, help="also write the rows as JSON here")
-    ro.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    ro.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
     ro.set_defaults(func=_roles)
 
     from biroad.bench import EXPERIMENTS
