@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from biroad import __version__
 from biroad.cli.main import main
 from tests.eval.test_report import paper_results
@@ -52,6 +54,29 @@ def test_collect_passes_its_recovery_options(tmp_path, capsys):
     assert main(["collect", "--tasks", "handover", "--out", out, "--nhist", "0"]) == 2
     assert "nhist is a number of keyposes" in capsys.readouterr().err
     assert not (tmp_path / "pool").exists()  # refused before anything is written
+
+
+def test_push_scale_takes_a_fraction(tmp_path, capsys, monkeypatch):
+    """``--push-scale 1/3`` is the bench's third exactly (``0.3333`` would record another pool)."""
+    import biroad.bench
+    import biroad.data
+
+    seen = {}
+
+    def fake_collect(cfg, progress=True):
+        seen["push_scale"] = cfg.push_scale
+        raise SystemExit(0)
+
+    monkeypatch.setattr(biroad.data, "collect", fake_collect)
+    out = str(tmp_path / "pool")
+    with pytest.raises(SystemExit):
+        main(["collect", "--tasks", "handover", "--out", out, "--perturb", "0.015", "--push-scale", "1/3"])
+    assert seen["push_scale"] == 1 / 3 == biroad.bench.PUSH
+    for bad in ("a/3", "1/0"):
+        with pytest.raises(SystemExit) as err:
+            main(["collect", "--tasks", "handover", "--out", out, "--perturb", "0.015", "--push-scale", bad])
+        assert err.value.code == 2
+        assert "a fraction such as 1/3" in capsys.readouterr().err
 
 
 def test_a_closed_pipe_ends_quietly(tmp_path):

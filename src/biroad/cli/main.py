@@ -78,6 +78,18 @@ def _collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fraction(text: str) -> float:
+    """A number written as a decimal or as a fraction (``1/3``), so a value such as the bench's push scale, a third,
+    can be given exactly: ``0.3333`` is a different noise scale and so records a different pool."""
+    from fractions import Fraction
+
+    try:
+        return float(Fraction(text.strip()))
+    except (ValueError, ZeroDivisionError):
+        msg = f"expected a number such as 0.25 or a fraction such as 1/3, got {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None
+
+
 def _parse_value(text: str):
     import json
 
@@ -365,11 +377,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     col.add_argument(
         "--push-scale",
-        type=float,
+        type=_fraction,
         default=0.0,
         metavar="FRACTION",
-        help="with --perturb, displace closed, empty grippers (pushers) too, by this fraction of the noise (e.g. "
-        "0.33; default 0: not displaced)",
+        help="with --perturb, displace closed, empty grippers (pushers) too, by this fraction of the noise, a "
+        "decimal or a fraction (e.g. 1/3, what biroad bench uses; 0.3333 records a different pool; default 0: not "
+        "displaced)",
     )
     col.add_argument("--no-progress", action="store_true", help="no progress bar")
     col.set_defaults(func=_collect)
