@@ -8,6 +8,7 @@ Prints, for the ``cpu`` and ``paper`` presets (synthetic batches of the real sha
     minus that of the same process without them);
   * inference milliseconds per keypose (batch 1, the preset's flow steps);
   * BiRoAD's share of the parameters;
+  * validation's cost per row, the loss and the prediction from one encoding against two (cpu preset);
   * the noise-free accounting of one training step: matmul FLOPs (forward + backward, from
     ``torch.utils.flop_counter``) with BiRoAD's own share, and the bytes a step holds: activations saved
     for backward plus 16 B per parameter (fp32 weights, gradients and AdamW's two moments);
@@ -127,6 +128,35 @@ def peak_mb(args, preset: str, biroad: bool, steps: int) -> float:
     return json.loads(out.stdout.strip().splitlines()[-1])["peak_kb"] / 1024
 
 
+def validation_speed(built_preset, rounds: int) -> None:
+    """Validation needs a batch's loss and its predicted keyposes: ``compute_loss`` then ``predict`` encode the
+    observation twice, ``loss_and_predict`` once (the same numbers, a test checks)."""
+    pols, batch = built_preset
+    p = pols[False].eval()
+    b = len(batch["instruction"])
+
+    def two() -> None:
+        with torch.no_grad():
+            p.compute_loss(batch)
+            p.predict(batch)
+
+    def one() -> None:
+        p.loss_and_predict(batch)
+
+    times: dict[str, list[float]] = {"two": [], "one": []}
+    two(), one()  # warm-up
+    for _ in range(rounds):
+        for name, fn in (("two", two), ("one", one)):
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    t = {k: statistics.median(v) for k, v in times.items()}
+    print(
+        f"\nvalidation (cpu preset, batch {b}): compute_loss + predict {1e3 * t['two'] / b:.1f} ms per row, "
+        f"loss_and_predict {1e3 * t['one'] / b:.1f} ms per row, ratio {t['one'] / t['two']:.3f}"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", type=int, default=2)
@@ -197,6 +227,7 @@ def main() -> None:
             f"| {preset} | {1 / t[False]:.2f} | {1 / t[True]:.2f} | {t[True] / t[False]:.3f} | {mem[False]:.0f} "
             f"| {mem[True]:.0f} | {mem[True] / max(mem[False], 1e-9):.3f} | {infer[False]:.1f} | {infer[True]:.1f} |"
         )
+    validation_speed(built["cpu"], args.rounds)
     if args.episodes:
         import tempfile
 

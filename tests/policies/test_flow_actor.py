@@ -71,6 +71,36 @@ def test_every_policy_and_preset_trains_and_predicts(name, preset, biroad):
     torch.testing.assert_close(out, again)  # seeded inference is deterministic
 
 
+@pytest.mark.parametrize("name", list_policies())
+@pytest.mark.parametrize("biroad", [None, "biroad"])
+def test_loss_and_predict_equal_the_two_calls(name, biroad):
+    """Validation's one call gives exactly the loss and the keyposes of ``compute_loss`` then ``predict``, with the
+    same generators drawn in the same order (the flow actor encodes the observation once for both)."""
+    torch.manual_seed(0)
+    policy = fitted(make_policy(name, "debug", instructions=INSTRUCTIONS, biroad=biroad)).eval()
+    batch = synthetic_batch(policy, b=3)
+
+    def generators():
+        return torch.Generator().manual_seed(5), torch.Generator().manual_seed(6)
+
+    g_loss, g_pred = generators()
+    with torch.no_grad():
+        loss, info = policy.compute_loss({**batch, "generator": g_loss})
+        pred = policy.predict(batch, generator=g_pred)
+    g_loss, g_pred = generators()
+    loss2, info2, pred2 = policy.loss_and_predict({**batch, "generator": g_loss}, generator=g_pred)
+    assert torch.equal(loss, loss2) and info == info2 and torch.equal(pred, pred2)
+    # one generator for both, as validation passes it: the loss's draws come first
+    g = torch.Generator().manual_seed(7)
+    with torch.no_grad():
+        loss, _ = policy.compute_loss({**batch, "generator": g})
+        pred = policy.predict(batch, generator=g)
+    g = torch.Generator().manual_seed(7)
+    loss2, _, pred2 = policy.loss_and_predict({**batch, "generator": g}, generator=g)
+    assert torch.equal(loss, loss2) and torch.equal(pred, pred2)
+    assert policy.config.flow_noise > 0  # the prediction does draw from the generator
+
+
 @pytest.mark.parametrize("placement", sorted(PLACEMENTS))
 @pytest.mark.parametrize("shared", [True, False])
 @pytest.mark.parametrize("variant", ["biroad", "paired_mlp"])

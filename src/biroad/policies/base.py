@@ -7,6 +7,9 @@ two methods:
 * ``predict(obs, generator=None) -> (B, 2, 8)`` — the next keypose per arm (left, right):
   ``[x, y, z, qx, qy, qz, qw, gripper_open]``, world frame.
 
+``loss_and_predict(batch, generator=None)`` gives both for one batch (validation needs both); by default it
+calls the two, and a policy whose two share work (encoding the observation) overrides it with the same results.
+
 Batches and observations are dicts of tensors with a leading batch axis, keys as in ``biroad.data``:
 ``rgb`` ``(B, ncam, 3, H, W)`` uint8, ``depth`` ``(B, ncam, H, W)``, ``intrinsics`` ``(B, ncam, 3, 3)``,
 ``extrinsics`` ``(B, ncam, 4, 4)``, ``proprio`` ``(B, nhist, 2, 8)``, ``instruction`` (a list of B
@@ -51,6 +54,16 @@ class Policy(nn.Module, ABC):
 
     @abstractmethod
     def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor: ...
+
+    @torch.no_grad()
+    def loss_and_predict(
+        self, batch: Mapping[str, Any], generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
+        """``compute_loss(batch)`` then ``predict(batch, generator)`` without gradients (validation): the loss, its
+        info and the predicted keyposes. An override returns the same, drawing from ``batch["generator"]`` and then
+        from ``generator``."""
+        loss, info = self.compute_loss(batch)
+        return loss, info, self.predict(batch, generator=generator)
 
     @abstractmethod
     def fit_normalizer(self, stats: Mapping[str, torch.Tensor]) -> None: ...

@@ -226,9 +226,9 @@ def offline_metrics(
     losses, hits, pos_err, rot_err, grip_ok, n = [], 0.0, 0.0, 0.0, 0.0, 0
     for b in ordered_batches(dataset, batch_size, device, instructions):
         b["generator"] = gen
-        loss, _ = policy.compute_loss(b)
+        loss, _, pred = policy.loss_and_predict(b, generator=gen)
         losses.append(float(loss) * len(b["task_id"]))
-        d, rot, grip = action_errors(policy.predict(b, generator=gen), b["action"][:, -1])
+        d, rot, grip = action_errors(pred, b["action"][:, -1])
         hits += float((d < 0.01).float().sum())
         pos_err += float(d.sum())
         rot_err += float(rot.sum())

@@ -312,9 +312,25 @@ class FlowActor(Policy):
         return torch.cat([self._norm(action[..., :3]), quat_to_6d(action[..., 3:7])], dim=-1)
 
     def compute_loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+        return self._loss(batch, self.encode(batch))
+
+    @torch.no_grad()
+    def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
+        return self._predict(obs, self.encode(obs), generator)
+
+    @torch.no_grad()
+    def loss_and_predict(
+        self, batch: Mapping[str, Any], generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
+        """As ``compute_loss`` then ``predict``, with the observation encoded once (validation: the encoding is
+        most of a forward pass, so this takes about a third less time than the two calls)."""
+        enc = self.encode(batch)
+        loss, info = self._loss(batch, enc)
+        return loss, info, self._predict(batch, enc, generator)
+
+    def _loss(self, batch: Mapping[str, Any], enc: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         action = batch["action"][:, -1].float()  # (B, 2, 8): the next keypose
         x1 = self._target(action)
-        enc = self.encode(batch)
         gen = batch.get("generator")
         x0 = torch.randn(x1.shape, generator=gen, device=x1.device, dtype=x1.dtype)
         t = torch.sigmoid(torch.randn(x1.shape[0], generator=gen, device=x1.device))  # logit-normal
@@ -329,9 +345,9 @@ class FlowActor(Policy):
         info = {"loss/pos": l_pos.item(), "loss/rot": l_rot.item(), "loss/gripper": l_grip.item()}
         return loss, info
 
-    @torch.no_grad()
-    def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
-        enc = self.encode(obs)
+    def _predict(
+        self, obs: Mapping[str, Any], enc: Mapping[str, torch.Tensor], generator: torch.Generator | None
+    ) -> torch.Tensor:
         b = obs["rgb"].shape[0]
         device = obs["rgb"].device
         x = torch.randn((b, 2, 9), generator=generator, device=device) * self.config.flow_noise
