@@ -323,7 +323,7 @@ class FlowActor(Policy):
         self, batch: Mapping[str, Any], generator: torch.Generator | None = None
     ) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
         """As ``compute_loss`` then ``predict``, with the observation encoded once (validation: the encoding is
-        most of a forward pass, so this takes about a third less time than the two calls)."""
+        most of a forward pass: at the cpu preset 11.6 against 19.3 ms per row, benchmarks/policy_cost.py)."""
         enc = self.encode(batch)
         loss, info = self._loss(batch, enc)
         return loss, info, self._predict(batch, enc, generator)
