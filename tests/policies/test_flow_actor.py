@@ -78,27 +78,25 @@ def test_loss_and_predict_equal_the_two_calls(name, biroad):
     same generators drawn in the same order (the flow actor encodes the observation once for both)."""
     torch.manual_seed(0)
     policy = fitted(make_policy(name, "debug", instructions=INSTRUCTIONS, biroad=biroad)).eval()
+    assert policy.config.flow_noise > 0  # the prediction does draw from its generator
     batch = synthetic_batch(policy, b=3)
 
-    def generators():
-        return torch.Generator().manual_seed(5), torch.Generator().manual_seed(6)
+    def two_calls(g_loss, g_pred):
+        with torch.no_grad():
+            loss, info = policy.compute_loss({**batch, "generator": g_loss})
+            return loss, info, policy.predict(batch, generator=g_pred)
 
-    g_loss, g_pred = generators()
-    with torch.no_grad():
-        loss, info = policy.compute_loss({**batch, "generator": g_loss})
-        pred = policy.predict(batch, generator=g_pred)
-    g_loss, g_pred = generators()
-    loss2, info2, pred2 = policy.loss_and_predict({**batch, "generator": g_loss}, generator=g_pred)
-    assert torch.equal(loss, loss2) and info == info2 and torch.equal(pred, pred2)
-    # one generator for both, as validation passes it: the loss's draws come first
-    g = torch.Generator().manual_seed(7)
-    with torch.no_grad():
-        loss, _ = policy.compute_loss({**batch, "generator": g})
-        pred = policy.predict(batch, generator=g)
-    g = torch.Generator().manual_seed(7)
-    loss2, _, pred2 = policy.loss_and_predict({**batch, "generator": g}, generator=g)
-    assert torch.equal(loss, loss2) and torch.equal(pred, pred2)
-    assert policy.config.flow_noise > 0  # the prediction does draw from the generator
+    def one_call(g_loss, g_pred):
+        return policy.loss_and_predict({**batch, "generator": g_loss}, generator=g_pred)
+
+    def seeded(*seeds):
+        gens = {s: torch.Generator().manual_seed(s) for s in seeds}
+        return gens[seeds[0]], gens[seeds[-1]]
+
+    # a generator each, and one for both as validation passes it (the loss's draws come first)
+    for seeds in ((5, 6), (7,)):
+        (loss, info, pred), (loss2, info2, pred2) = two_calls(*seeded(*seeds)), one_call(*seeded(*seeds))
+        assert torch.equal(loss, loss2) and info == info2 and torch.equal(pred, pred2)
 
 
 @pytest.mark.parametrize("placement", sorted(PLACEMENTS))
