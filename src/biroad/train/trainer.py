@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import gc
 import json
 import math
 import os
@@ -528,6 +529,12 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
             writer.close()
     if world > 1:
         torch.distributed.barrier()
+        # Free the DDP wrapper while the process group is still registered. Its reducer holds the group: were it
+        # freed after destroy_process_group (when this function returns), the group's destructor would run under
+        # the GIL and wait for gloo's worker thread, which may need the GIL to release the last collective's
+        # tensors, a deadlock at exit (seen once in 56 torchrun runs). The collection frees what a cycle holds.
+        del model
+        gc.collect()
         torch.distributed.destroy_process_group()
     return run_dir
 
