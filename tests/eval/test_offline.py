@@ -15,15 +15,20 @@ from biroad.eval.offline import keypose_error_table, keypose_errors
 
 
 class _Oracle(nn.Module):
-    """Predicts the demonstrated keypose, the left arm's position shifted by ``shift`` (m) at keypose ``at``."""
+    """Predicts the demonstrated keypose, the left arm's position shifted by ``shift`` (m) at keypose ``at``;
+    with ``flip``, the right arm's rotation turned a half turn there as well."""
 
-    def __init__(self, shift: float, at: int) -> None:
+    def __init__(self, shift: float, at: int, flip: bool = False) -> None:
         super().__init__()
-        self.shift, self.at = shift, at
+        self.shift, self.at, self.flip = shift, at, flip
 
     def predict(self, batch, generator=None):
         out = batch["action"][:, -1].clone().float()
-        out[batch["step"] == self.at, 0, 0] += self.shift
+        at = batch["step"] == self.at
+        out[at, 0, 0] += self.shift
+        if self.flip:  # (a, b, c, d) -> (-d, c, -b, a): a quaternion whose dot with the first is 0, i.e. 180 degrees
+            q = out[at, 1, 3:7]
+            out[at, 1, 3:7] = torch.stack([-q[:, 3], q[:, 2], -q[:, 1], q[:, 0]], dim=-1)
         return out
 
 
@@ -43,7 +48,15 @@ def test_errors_are_split_by_keypose_index(tiny_store):
             assert r.median_pos_cm == pytest.approx(0.0, abs=1e-3) and r.within_2cm == 1.0
         assert r.gripper_acc == 1.0 and r.median_rot_deg < 0.1
     table = keypose_error_table(rows)
-    assert "| handover | base | 0.0 (1.00) | 5.0 (0.00) |" in table
+    assert "| handover | base | 0.0 / 0° (1.00) | 5.0 / 0° (0.00) |" in table
+
+
+def test_a_half_turn_right_in_position_shows_in_the_rotation(tiny_store):
+    rows = keypose_errors(_Oracle(0.0, at=0, flip=True), open_dataset(store_path(tiny_store, "val")))
+    for r in rows:
+        assert r.median_pos_cm == pytest.approx(0.0, abs=1e-3)
+        assert r.median_rot_deg == (pytest.approx(180.0, abs=0.1) if r.keypose == 0 else pytest.approx(0.0, abs=0.1))
+    assert "| handover | base | 0.0 / 180° (1.00) | 0.0 / 0° (1.00) |" in keypose_error_table(rows)
 
 
 def test_errors_of_a_trained_checkpoint_are_deterministic_and_cli_writes_json(tiny_store, tiny_run, tmp_path, capsys):

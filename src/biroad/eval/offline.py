@@ -102,7 +102,9 @@ def keypose_errors(
 
 
 def keypose_error_table(rows: list[KeyposeErrors]) -> str:
-    """A Markdown table: one line per task and configuration, one ``cm (within 2 cm)`` cell per keypose."""
+    """A Markdown table: one line per task and configuration, one ``cm / degrees (within 2 cm)`` cell per
+    keypose. The rotation is there because a keypose can be right in position and wrong by a half turn (a
+    gripper turned 180 degrees about its axis), which positions alone never show."""
     by_key: dict[tuple[str, str], dict[int, KeyposeErrors]] = defaultdict(dict)
     for r in rows:
         by_key[(r.task, r.role_config)][r.keypose] = r
@@ -110,8 +112,14 @@ def keypose_error_table(rows: list[KeyposeErrors]) -> str:
     head = "| task | config | " + " | ".join(f"k{k}" for k in range(width)) + " |"
     lines = [head, "|---|---|" + "---|" * width]
     for (task, rc), ks in by_key.items():
-        cells = [f"{ks[k].median_pos_cm:.1f} ({ks[k].within_2cm:.2f})" if k in ks else "" for k in range(width)]
+        cells = [
+            f"{ks[k].median_pos_cm:.1f} / {ks[k].median_rot_deg:.0f}° ({ks[k].within_2cm:.2f})" if k in ks else ""
+            for k in range(width)
+        ]
         lines.append(f"| {task} | {rc} | " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append("cells: median worse-arm position error, cm (fraction: both arms within 2 cm, right gripper)")
+    lines.append(
+        "cells: median worse-arm position error, cm / median worse-arm rotation error, degrees "
+        "(fraction: both arms within 2 cm, right gripper)"
+    )
     return "\n".join(lines)
