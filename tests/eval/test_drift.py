@@ -23,12 +23,16 @@ from biroad.sim import run_expert
 
 class _Replay:
     """Replays the expert's keyposes of one episode, in the order ``closed_loop_drift`` asks (per step:
-    teacher-forced, then closed loop), every position shifted by ``shift`` (m) along x."""
+    teacher-forced, then closed loop), every position shifted by ``shift`` (m) along x; with ``flip``, the first
+    keypose's right-arm rotation turned a half turn."""
 
     cameras, image_size, nhist = ("front",), 32, 3
 
-    def __init__(self, keyposes: np.ndarray, shift: float) -> None:
-        self.keyposes, self.shift, self.calls = keyposes, shift, 0
+    def __init__(self, keyposes: np.ndarray, shift: float, flip: bool = False) -> None:
+        self.keyposes, self.shift, self.calls = keyposes.copy(), shift, 0
+        if flip:  # (a, b, c, d) -> (-d, c, -b, a): a quaternion whose dot with the first is 0, i.e. 180 degrees
+            a, b, c, d = self.keyposes[0, 1, 3:7]
+            self.keyposes[0, 1, 3:7] = (-d, c, -b, a)
 
     def predict(self, batch, generator=None):
         assert batch["rgb"].shape == (1, 1, 3, 32, 32) and batch["proprio"].shape == (1, 3, 2, 8)
@@ -48,6 +52,7 @@ def test_drift_separates_prediction_error_from_where_the_arms_went(shift):
         assert r.teacher_forced_cm == pytest.approx((100 * shift, 100 * shift), abs=1e-6)
         assert r.closed_loop_cm == pytest.approx((100 * shift, 100 * shift), abs=1e-6)
         assert r.nearest_step == r.step and r.nearest_cm == pytest.approx(100 * shift, abs=1e-6)
+        assert max(r.teacher_forced_deg + r.closed_loop_deg) < 0.1
     assert rows[0].arm_drift_cm == pytest.approx((0.0, 0.0), abs=1e-6)  # both start at rest
     # the arms go where they are sent: after the first step they are off the expert's path by the shift
     assert rows[1].arm_drift_cm == pytest.approx((100 * shift, 100 * shift), abs=0.3)
@@ -56,8 +61,20 @@ def test_drift_separates_prediction_error_from_where_the_arms_went(shift):
     # the replayed expert's grasps take (a 1 cm shift is within the plate's rim)
     assert all(r.holding == r.expert_holding for r in rows) and any(any(r.expert_holding) for r in rows)
     table = drift_table(rows)
-    row0 = f"| k0 | 1 | {100 * shift:.1f} | {100 * shift:.1f} | 0.0 | k0 ({100 * shift:.1f}) | 1 / 1 |"
+    row0 = f"| k0 | 1 | {100 * shift:.1f} / 0° | {100 * shift:.1f} / 0° | 0.0 | k0 ({100 * shift:.1f}) | 1 / 1 |"
     assert "pick_up_plate / base" in table and row0 in table
+
+
+def test_drift_shows_a_keypose_right_in_position_and_turned_half_a_turn():
+    seed = eval_episodes("pick_up_plate", "base", 1)[0]
+    expert = run_expert("pick_up_plate", role_config="base", seed=seed)
+    rows = closed_loop_drift(_Replay(expert.keyposes, 0.0, flip=True), "pick_up_plate", "base", episodes=1)
+    first = rows[0]
+    assert first.teacher_forced_cm == pytest.approx((0.0, 0.0), abs=1e-6) == first.closed_loop_cm
+    assert first.teacher_forced_deg == pytest.approx((0.0, 180.0), abs=0.1) == first.closed_loop_deg
+    assert next(x for x in drift_table(rows).splitlines() if x.startswith("| k0 |")).startswith(
+        "| k0 | 1 | 0.0 / 180° | 0.0 / 180° |"
+    )
 
 
 def test_drift_shows_the_step_whose_grasp_did_not_take():

@@ -70,6 +70,9 @@ class DriftStep:
     teacher_forced_cm: tuple[float, float]  # prediction from the expert's observation vs the expert's keypose
     closed_loop_cm: tuple[float, float]  # prediction from the closed loop's observation vs the expert's keypose
     arm_drift_cm: tuple[float, float]  # the closed loop's arm positions vs the expert's, when predicting
+    # the same two predictions' rotation errors, degrees: a keypose right in position can be turned half a turn
+    teacher_forced_deg: tuple[float, float] = (float("nan"), float("nan"))
+    closed_loop_deg: tuple[float, float] = (float("nan"), float("nan"))
     nearest_step: int = -1  # the expert's step whose keypose position the closed-loop prediction is nearest
     nearest_cm: float = float("nan")  # and the worse arm's distance to it
     # after the step: whether each arm (left, right) holds something, in the closed loop and in the expert's run
@@ -300,6 +303,8 @@ def closed_loop_drift(
                         step=k,
                         teacher_forced_cm=_cm(teacher[:, :3] - target[:, :3]),
                         closed_loop_cm=_cm(closed[:, :3] - target[:, :3]),
+                        teacher_forced_deg=_deg(teacher, target),
+                        closed_loop_deg=_deg(closed, target),
                         arm_drift_cm=arm_drift,
                         nearest_step=k if to_each[k] <= to_each.min() else int(to_each.argmin()),  # ties: own
                         nearest_cm=float(to_each.min()),
@@ -328,6 +333,14 @@ def _cm(delta: np.ndarray) -> tuple[float, float]:
     return float(d[0]), float(d[1])
 
 
+def _deg(pred: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+    """Each arm's rotation error of keyposes ``(2, 8)``, degrees (a quaternion and its negative are one rotation)."""
+    q, t = pred[:, 3:7], target[:, 3:7]
+    dot = np.abs((q * t).sum(-1)) / (np.linalg.norm(q, axis=-1) * np.linalg.norm(t, axis=-1))
+    d = np.degrees(2 * np.arccos(np.clip(dot, 0.0, 1.0)))
+    return float(d[0]), float(d[1])
+
+
 def drift_table(rows: list[DriftStep]) -> str:
     """A Markdown table per task and configuration: per step, medians over episodes of the worse arm."""
     groups: dict[tuple[str, str], dict[int, list[DriftStep]]] = defaultdict(lambda: defaultdict(list))
@@ -343,18 +356,19 @@ def drift_table(rows: list[DriftStep]) -> str:
         lines.append("|---|---|---|---|---|---|---|")
         for k in sorted(steps):
             rs = steps[k]
-            cells = [np.median([max(getattr(r, f)) for r in rs]) for f in DriftStep.DISTANCES]
+            cells = [f"{np.median([max(getattr(r, f)) for r in rs]):.1f}" for f in DriftStep.DISTANCES]
+            for i, f in ((0, "teacher_forced_deg"), (1, "closed_loop_deg")):  # the rotation beside the position
+                cells[i] += f" / {np.median([max(getattr(r, f)) for r in rs]):.0f}°"
             near = Counter(r.nearest_step for r in rs).most_common(1)[0][0]
             near_cm = np.median([r.nearest_cm for r in rs])
             same = sum(r.holding == r.expert_holding for r in rs)
             lines.append(
-                f"| k{k} | {len(rs)} | "
-                + " | ".join(f"{c:.1f}" for c in cells)
-                + f" | k{near} ({near_cm:.1f}) | {same} / {len(rs)} |"
+                f"| k{k} | {len(rs)} | " + " | ".join(cells) + f" | k{near} ({near_cm:.1f}) | {same} / {len(rs)} |"
             )
         lines.append("")
     lines.append(
-        "cells: median over episodes of the worse arm, cm; errors against the expert's keypose at that step. "
+        "cells: median over episodes of the worse arm, cm (and for the two predictions, after the slash, the "
+        "worse arm's rotation error, degrees); errors against the expert's keypose at that step. "
         "closed loop nearest: the expert step whose keypose the closed-loop prediction is nearest (most common "
         "over episodes), and the median distance to it; a row whose nearest step is not its own step repeats "
         "or skips a keypose. holds as the expert: episodes in which, after the step, each arm holds something "
