@@ -19,8 +19,7 @@ import numpy as np
 from biroad.sim import constants as C
 from biroad.sim.geometry import gripper_rot, rot_z, top_down, yaw_quat
 from biroad.sim.tasks.base import SceneView, Task, keypose_row, register_task
-from biroad.sim.tasks.handover import _grasp_yaw
-from biroad.sim.tasks.parts import panel
+from biroad.sim.tasks.parts import grasp_yaw, panel
 from biroad.sim.workcell import OBJECT_AFFINITY, OBJECT_BIT
 
 CABINET, DRAWER, ITEM = "cabinet", "drawer", "drawer_item"
@@ -191,7 +190,7 @@ class PutItemInDrawer(Task):
         approach = -np.cos(HANDLE_PITCH) * normal + np.array([0.0, 0.0, -np.sin(HANDLE_PITCH)])
         grip_handle = gripper_rot(approach=approach, fingers=np.cross(normal, (0.0, 0.0, 1.0)))
         item = view.body_pos(ITEM)
-        grip_item = top_down(_grasp_yaw(view.body_mat(ITEM)))
+        grip_item = top_down(grasp_yaw(view.body_mat(ITEM)))
 
         yield np.stack(
             [
@@ -210,7 +209,7 @@ class PutItemInDrawer(Task):
         drop_local = np.array([CAB_DEPTH / 2 - 0.05, towards_placer, DRAWER_WALL_TOP + ITEM_HALF + 0.035])
         drop = drawer_pos + drawer_rot @ drop_local
         yaw = float(np.arctan2(normal[1], normal[0]))
-        grip_drop = top_down(_grasp_yaw(rot_z(yaw)))
+        grip_drop = top_down(grasp_yaw(rot_z(yaw)))
         above = drop + [0, 0, 0.05]
         yield np.stack([keypose_row(pulled, grip_handle, True), keypose_row(above, grip_drop, False)])
         side = np.cross((0.0, 0.0, 1.0), normal)

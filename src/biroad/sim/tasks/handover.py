@@ -20,6 +20,7 @@ import numpy as np
 from biroad.sim import constants as C
 from biroad.sim.geometry import gripper_rot, top_down, yaw_quat
 from biroad.sim.tasks.base import SceneView, Task, keypose_row, register_task
+from biroad.sim.tasks.parts import grasp_yaw
 from biroad.sim.workcell import OBJECT_AFFINITY, OBJECT_BIT
 
 ITEM = "item"
@@ -77,7 +78,7 @@ class Handover(Task):
     def expert(self, view: SceneView, scene: dict[str, Any]) -> Iterator[np.ndarray]:
         giver, receiver = 0, 1
         pos = view.body_pos(ITEM)
-        yaw = _grasp_yaw(view.body_mat(ITEM))
+        yaw = grasp_yaw(view.body_mat(ITEM))
         grasp_down = top_down(yaw)
         grasp_z = pos[2] + ITEM_HALF[2] - 0.03  # fingers around the top of the bar
         rest = view.rest_pose(receiver, True)
@@ -99,10 +100,3 @@ class Handover(Task):
         away_g = view.tcp(giver)[0] + np.array([-0.05, 0.15, 0.08])
         away_r = receive + np.array([0.0, -0.15, 0.05])
         yield np.stack([keypose_row(away_g, present, True), keypose_row(away_r, side, False)])
-
-
-def _grasp_yaw(item_rot: np.ndarray) -> float:
-    """The top-down grasp yaw closest to the home posture (|yaw| <= 45 degrees) for a square bar."""
-    x = item_rot[:, 0]
-    yaw = float(np.arctan2(x[1], x[0]))
-    return float((yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)

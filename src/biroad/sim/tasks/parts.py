@@ -1,4 +1,4 @@
-"""Building blocks shared by the task families: box panels and side-hinged doors."""
+"""Building blocks shared by the task families: box panels, side-hinged doors, grasp yaws."""
 
 from __future__ import annotations
 
@@ -11,6 +11,13 @@ from biroad.sim.geometry import gripper_rot, rot_z
 from biroad.sim.workcell import OBJECT_AFFINITY, OBJECT_BIT
 
 METAL = (0.3, 0.3, 0.33, 1.0)
+
+
+def grasp_yaw(item_rot: np.ndarray) -> float:
+    """The top-down grasp yaw closest to the home posture (|yaw| <= 45 degrees) for a square bar."""
+    x = item_rot[:, 0]
+    yaw = float(np.arctan2(x[1], x[0]))
+    return float((yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
 
 
 def panel(body: mujoco.MjsBody, name: str, centre, half, rgba, *, friction=(0.8, 0.01, 0.001)) -> None:

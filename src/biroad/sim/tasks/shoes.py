@@ -23,8 +23,7 @@ import numpy as np
 from biroad.sim import constants as C
 from biroad.sim.geometry import rot_x, top_down, yaw_quat
 from biroad.sim.tasks.base import SceneView, Task, keypose_row, register_task
-from biroad.sim.tasks.handover import _grasp_yaw
-from biroad.sim.tasks.parts import decor, panel
+from biroad.sim.tasks.parts import decor, grasp_yaw, panel
 from biroad.sim.workcell import OBJECT_AFFINITY, OBJECT_BIT
 
 BOX, LID, TRAY = "shoebox", "shoebox_lid", "shoe_tray"
@@ -70,12 +69,7 @@ class TakeShoesOutOfBox(Task):
     graspables = (LID, *SHOES)
     state_bodies = (BOX, LID, TRAY, *SHOES)
     state_joints = (HINGE,)
-    # 2: a grasp or a release is the keypose that reaches the place (16 keyposes, not 22); 3 (a mat under the
-    # drop spots) and 4 (the spots 6 cm from the box) were measured worse and withdrawn (README, "where the
-    # shoebox fails"); 5: the shoes go into a tray whose pose varies relative to the box; 6: the opener's fingers
-    # close across the ridge, 5 mm above its centre (they used to close along it, end to end, with 1 cm to spare);
-    # 7: the shoes lie across the box and the tray, so the taker's fingers close across a shoe (they used to
-    # close along the 14 cm shoe, which does not fit between them: both pads stood on its top)
+    # what each version changed: docs/sim.md, "Shoebox expert versions"
     expert_version = 7
 
     def build(self, spec: mujoco.MjSpec, *, mirrored: bool) -> None:
@@ -198,7 +192,7 @@ class TakeShoesOutOfBox(Task):
         hinge = b_pos + b_rot @ np.array([0.0, WID / 2, HGT])
         # the grip point, lid frame from the hinge: 5 mm above the ridge's centre, so the fingertips clear the lid
         ridge = np.array([0.0, -(WID - 0.012), LID_T + RIDGE[2] + GRIP_RISE])
-        yaw = _grasp_yaw(b_rot)
+        yaw = grasp_yaw(b_rot)
         pinch = top_down(yaw)  # fingers across the ridge: they open along the box's y
 
         def tab_grip(angle: float) -> tuple[np.ndarray, np.ndarray]:
@@ -224,7 +218,7 @@ class TakeShoesOutOfBox(Task):
         # the spots in the tray, on its floor; the shoes go down across it, turned to the tray's yaw
         t_pos, t_rot = view.body_pos(TRAY), view.body_mat(TRAY)
         drops = [t_pos + t_rot @ np.array([sx, 0.0, 2 * TRAY_HALF[2]]) for sx in (SPOT_X, -SPOT_X)]
-        put = top_down(_grasp_yaw(t_rot) + np.pi / 2)
+        put = top_down(grasp_yaw(t_rot) + np.pi / 2)
         # the shoe on the box's +x side first, to the spot on that side
         order = sorted(SHOES, key=lambda n: -self._local(view, view.body_pos(n))[0])
         for name, drop in zip(order, drops, strict=True):
