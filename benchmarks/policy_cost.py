@@ -36,8 +36,8 @@ INSTRUCTIONS = ("hand the item over to the other arm", "pick up the plate", "ope
 
 
 def batch_for(policy, b: int) -> dict:
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-    from policies.test_flow_actor import synthetic_batch
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+    from tests.helpers import synthetic_batch
 
     out = synthetic_batch(policy, b)
     out["instruction"] = [INSTRUCTIONS[i % 3] for i in range(b)]
@@ -229,25 +229,20 @@ def main() -> None:
         )
     validation_speed(built["cpu"], args.rounds)
     if args.episodes:
-        import tempfile
+        from biroad.eval.rollout import EpisodeRunner
 
-        from biroad.eval import rollout as ro
-        from biroad.train.checkpoint import save_checkpoint, set_pointer
-
-        with tempfile.TemporaryDirectory() as tmp:
-            p = build("cpu", True)
-            set_pointer(tmp, "last", save_checkpoint(tmp, 0, p))
-            ro._init_worker(tmp)
-            t0 = time.perf_counter()
-            steps = 0
-            for i in range(args.episodes):
-                rec = ro.run_episode("handover", "base", 900_000 + i, 25, None, "front")
-                steps += rec["steps"]
-            dt = time.perf_counter() - t0
-            print(
-                f"evaluation (one worker, untrained cpu-preset policy, handover): {60 * args.episodes / dt:.1f} "
-                f"episodes/min, {1e3 * dt / steps:.0f} ms per keypose step (policy + simulator)"
-            )
+        torch.set_num_threads(1)  # as an evaluation worker
+        runner = EpisodeRunner(build("cpu", True).eval())
+        t0 = time.perf_counter()
+        steps = 0
+        for i in range(args.episodes):
+            steps += runner.run("handover", "base", 900_000 + i)["steps"]
+        dt = time.perf_counter() - t0
+        runner.close()
+        print(
+            f"evaluation (one worker, untrained cpu-preset policy, handover): {60 * args.episodes / dt:.1f} "
+            f"episodes/min, {1e3 * dt / steps:.0f} ms per keypose step (policy + simulator)"
+        )
 
 
 if __name__ == "__main__":

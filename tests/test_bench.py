@@ -38,6 +38,7 @@ TINY = dict(
 )
 
 
+@pytest.mark.slow
 def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys, monkeypatch):
     exp = Experiment(**TINY)
     res = run_experiment(exp, tmp_path, workers=1, progress=True)
@@ -65,6 +66,7 @@ def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys, monkeypatch)
     assert (folder / "results.json").read_bytes() == results
 
 
+@pytest.mark.slow
 def test_trainings_side_by_side_finish_every_run(tmp_path, capsys):
     exp = Experiment(**TINY)
     with pytest.raises(ValueError, match="jobs must be a positive"):
@@ -82,6 +84,7 @@ def test_trainings_side_by_side_finish_every_run(tmp_path, capsys):
     assert "-- train" not in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_training_seeds_add_runs_and_keep_those_already_trained(tmp_path, capsys):
     exp = Experiment(**{**TINY, "methods": (FLOW,)})
     with pytest.raises(ValueError, match=r"seeds must be distinct whole numbers >= 0.*got \[1, 1\]"):

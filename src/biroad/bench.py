@@ -12,10 +12,9 @@ Each experiment writes into ``<root>/<name>/``::
                           when trainings run side by side (``jobs``)
 
 Trainings run one after another, or ``jobs`` at a time in separate processes that share the cores
-(``biroad bench NAME --jobs N``). A small model uses a few cores better side by side than through one
-training's threads: on 2 cores, two `cpu`-preset trainings with one thread each make about 1.63 steps/s each,
-one with two threads about 2.9. The thread count changes float rounding, so a run is reproducible for a
-given ``jobs``, not across values of it.
+(``biroad bench NAME --jobs N``): a small model uses a few cores better side by side than through one
+training's threads (docs/policies.md). The thread count changes float rounding, so a run is reproducible
+for a given ``jobs``, not across values of it.
 
 Every stage resumes: collection and evaluation continue where they stopped, a finished training run is
 skipped and an unfinished one resumed. Running the same command again therefore only does what is
@@ -70,11 +69,10 @@ class Experiment:
     image_size: int = 128
 
 
-# Recovery demonstrations (``biroad collect --perturb``) for the experiments trained at the cpu preset's full
-# budget: at 6,000 steps on eight families they lift the flow actor's mean success from 22% to 56% (README).
+# Recovery demonstrations (``biroad collect --perturb``, m) for the experiments trained at the cpu preset's full
+# budget: states a little off the expert's path, labelled with the way back (measured: docs/data.md)
 RECOVERY = 0.015
-# Pushers on their way displaced by a third of that noise (``biroad collect --push-scale``): lift_laptop's base
-# goes from 0-6% (4 of 5 models) to 56-84% (three models, eight families; mean 52% -> 64% paired, README).
+# Pushers on their way displaced too, by this fraction of that noise (``biroad collect --push-scale``)
 PUSH = 1 / 3
 
 FLOW = MethodSpec()
@@ -211,11 +209,10 @@ def run_experiment(
     from biroad.data import CollectConfig, StoreError, collect, store_path
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
-    from biroad.policies import make_policy
+    from biroad.policies import get_policy
+    from biroad.policies.checkpoint import resolve_checkpoint
     from biroad.sim import list_tasks
-    from biroad.train import TrainConfig, train
-    from biroad.train.checkpoint import resolve_checkpoint
-    from biroad.train.trainer import method_label
+    from biroad.train import TrainConfig, method_label, train
 
     if not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a positive number of trainings side by side, got {jobs!r}")
@@ -282,7 +279,7 @@ def run_experiment(
             seed=seed,
             progress=progress,
         )
-        label = method_label(spec.policy, make_policy(spec.policy, "debug", **spec.overrides).config, tcfg)
+        label = method_label(spec.policy, get_policy(spec.policy).make_config(exp.preset, **spec.overrides), tcfg)
         # the experiment's own seed keeps the folder it always had, so adding seeds reuses its runs
         key = f"{_slug(label)}-{comp}" + ("" if seed == exp.seed else f"-seed{seed}")
         run_dir = folder / "runs" / key

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import shutil
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import pytest
 
 from biroad import __version__
 from biroad.cli.main import main
-from tests.eval.test_report import paper_results
+from tests.helpers import paper_results
 
 
 def test_console_script_is_installed():
@@ -87,3 +88,43 @@ def test_a_closed_pipe_ends_quietly(tmp_path):
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 1
     assert "Traceback" not in err and "BrokenPipeError" not in err, err
+
+
+def test_defaults_and_choices_come_from_the_library():
+    from biroad.bench import run_experiment
+    from biroad.cli.main import build_parser
+    from biroad.constants import DEFAULT_MAX_STEPS
+    from biroad.data.collection import CollectConfig
+    from biroad.eval.rollout import EvalConfig
+    from biroad.policies.base import list_presets
+    from biroad.policies.flow_actor import PLACEMENTS
+    from biroad.train import TrainConfig
+
+    parse = build_parser().parse_args
+    tr = parse(["train", "--data", "d", "--out", "o"])
+    assert (tr.val_every, tr.ckpt_every, tr.workers) == (TrainConfig.val_every, TrainConfig.ckpt_every, 0)
+    assert (tr.policy, tr.preset) == (TrainConfig.policy, TrainConfig.preset)
+    ev = parse(["eval", "ckpt", "--out", "o"])
+    assert (ev.episodes, ev.max_steps) == (EvalConfig.episodes, DEFAULT_MAX_STEPS)
+    col = parse(["collect", "--out", "o"])
+    assert (col.train_episodes, col.val_episodes, col.nhist) == (
+        CollectConfig.train_episodes,
+        CollectConfig.val_episodes,
+        CollectConfig.nhist,
+    )
+    be = parse(["bench", "quick"])
+    assert be.workers == inspect.signature(run_experiment).parameters["workers"].default
+    assert parse(["drift", "ckpt", "--tasks", "handover"]).max_steps == DEFAULT_MAX_STEPS
+    for placement in PLACEMENTS:
+        assert parse(["train", "--data", "d", "--out", "o", "--placement", placement]).placement == placement
+    with pytest.raises(SystemExit):
+        parse(["train", "--data", "d", "--out", "o", "--placement", "everywhere"])
+    with pytest.raises(SystemExit):
+        parse(["train", "--data", "d", "--out", "o", "--preset", "huge"])
+    assert set(list_presets()) >= {"debug", "cpu", "paper"}
+
+
+def test_train_refuses_biroad_options_without_biroad(tmp_path, capsys):
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--placement", "late"]) == 2
+    assert "give --biroad biroad" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

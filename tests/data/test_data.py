@@ -28,6 +28,7 @@ from biroad.data import (
     store_path,
     swap_arms,
 )
+from biroad.data.augment import mirror_poses
 from biroad.data.seeds import SEED_RANGES, split_of_seed
 from biroad.data.store import StoreSettings, row_arrays
 from biroad.sim import constants as C
@@ -152,6 +153,7 @@ def test_same_arrays_whatever_the_worker_count(pool, tmp_path):
         assert_same_store(store_path(pool, split), store_path(tmp_path / "w2", split))
 
 
+@pytest.mark.slow
 def test_growing_a_collection_equals_collecting_at_once(pool, tmp_path):
     out = tmp_path / "grow"
     collect(tiny_config(out, train_episodes=1, val_episodes=0, splits=("train",)), progress=False)
@@ -162,6 +164,7 @@ def test_growing_a_collection_equals_collecting_at_once(pool, tmp_path):
     assert again.new["train"] == 0  # finished episodes are never redone
 
 
+@pytest.mark.slow
 def test_kill_and_resume_loses_and_duplicates_nothing(pool, tmp_path):
     out = tmp_path / "killed"
     code = (
@@ -248,6 +251,7 @@ def test_a_changed_expert_is_never_mixed_into_a_store(pool, monkeypatch):
         StoreSettings(split="train", tasks=("handover",), cameras=("front",), image_size=32, nhist=3, experts=(1, 2))
 
 
+@pytest.mark.slow
 def test_recovery_demonstrations_displace_free_arms_and_articulated_holds_and_keep_the_expert_labels(tmp_path):
     kw = {"role_config": C.BASE, "seed": 100_000, "cameras": ("front",), "image_size": SIZE}
     clean = sim.run_expert("put_item_in_drawer", **kw)
@@ -299,6 +303,7 @@ def _copy(pool: Path, tmp: Path) -> Path:
     return dst
 
 
+@pytest.mark.slow
 def test_pushers_are_displaced_only_when_asked_by_a_fraction_of_the_noise(tmp_path):
     kw = {"role_config": C.BASE, "seed": 100_000, "perturb": 0.01}
     plain = sim.run_expert("lift_laptop", **kw)
@@ -448,6 +453,33 @@ def test_samples_and_dataloader(pool):
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=True)))
     assert batch["rgb"].shape == (4, 3, 3, SIZE, SIZE) and batch["rgb"].dtype == torch.uint8
     assert batch["action"].shape == (4, 1, 2, 8)
+
+
+def test_an_action_horizon_serves_the_next_keyposes_of_the_same_episode(pool):
+    k = 4
+    one = KeyposeDataset(store_path(pool, "train"), composition="3_1")
+    ds = KeyposeDataset(store_path(pool, "train"), composition="3_1", action_horizon=k)
+    assert len(ds) == len(one) and ds.summary()["action_horizon"] == k
+    episode, step = ds._data["episode"], ds._data["step"]
+    for i in range(len(ds)):
+        a = ds[i]["action"]
+        assert a.shape == (k, 2, 8) and a.dtype == np.float32
+        same = np.flatnonzero(episode == episode[i])  # this episode's rows, in step order
+        assert np.array_equal(step[same], np.arange(len(same)))
+        for j in range(k):  # the row's own keypose, then the next ones, the last repeated past the episode's end
+            nxt = min(step[i] + j, len(same) - 1)
+            np.testing.assert_array_equal(a[j], one[int(same[nxt])]["action"][0])
+    # an augmentation acts on the whole horizon: mirrored samples mirror every keypose of it
+    aug = KeyposeDataset(store_path(pool, "train"), composition="3_1", augment="mirror", action_horizon=k)
+    flipped = 0
+    for i in range(len(ds)):
+        a, plain = aug[i]["action"], ds[i]["action"]
+        if not np.array_equal(a, plain):
+            np.testing.assert_allclose(a, mirror_poses(plain), atol=1e-6)
+            flipped += 1
+    assert 0 < flipped < len(ds)
+    with pytest.raises(ValueError, match="action_horizon is a number of keyposes"):
+        KeyposeDataset(store_path(pool, "train"), composition="3_1", action_horizon=0)
 
 
 def test_oversampling_balances_configurations(pool):

@@ -19,16 +19,16 @@ from biroad.eval.drift import (
     handoff_table,
 )
 from biroad.sim import run_expert
+from tests.helpers import ScriptedPolicy
 
 
-class _Replay:
+class _Replay(ScriptedPolicy):
     """Replays the expert's keyposes of one episode, in the order ``closed_loop_drift`` asks (per step:
     teacher-forced, then closed loop), every position shifted by ``shift`` (m) along x; with ``flip``, the first
     keypose's right-arm rotation turned a half turn."""
 
-    cameras, image_size, nhist = ("front",), 32, 3
-
     def __init__(self, keyposes: np.ndarray, shift: float, flip: bool = False) -> None:
+        super().__init__()
         self.keyposes, self.shift, self.calls = keyposes.copy(), shift, 0
         if flip:  # (a, b, c, d) -> (-d, c, -b, a): a quaternion whose dot with the first is 0, i.e. 180 degrees
             a, b, c, d = self.keyposes[0, 1, 3:7]
@@ -36,7 +36,7 @@ class _Replay:
 
     def predict(self, batch, generator=None):
         assert batch["rgb"].shape == (1, 1, 3, 32, 32) and batch["proprio"].shape == (1, 3, 2, 8)
-        out = torch.from_numpy(self.keyposes[self.calls // 2].copy())[None]
+        out = torch.from_numpy(self.keyposes[self.calls // 2].copy())[None, None]  # (1, 1, 2, 8)
         out[..., 0] += self.shift
         self.calls += 1
         return out
@@ -134,15 +134,14 @@ def test_drift_leaves_out_an_episode_the_expert_fails_and_says_so(monkeypatch):
     assert "pick_up_plate / base: 1 episode(s)" in drift_table(rows)
 
 
-class _Stay:
+class _Stay(ScriptedPolicy):
     """Commands each arm to stay where it is, gripper as it is: a policy that never does anything."""
 
-    cameras, image_size, nhist = ("front",), 32, 3
-
     def predict(self, batch, generator=None):
-        return batch["proprio"][:, -1].clone()
+        return batch["proprio"][:, -1:].clone()  # (1, 1, 2, 8)
 
 
+@pytest.mark.slow
 def test_handoff_succeeds_only_once_the_expert_has_played_every_keypose_a_policy_cannot():
     seeds = [int(s) for s in eval_episodes("pick_up_plate", "base", 2)]
     n = len(run_expert("pick_up_plate", role_config="base", seed=seeds[0]).keyposes)

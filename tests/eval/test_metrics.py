@@ -6,49 +6,7 @@ import numpy as np
 import pytest
 
 from biroad.eval.metrics import METRIC_NAMES, role_metrics, task_pair_metrics, wilson_interval
-
-# The paper's supplementary per-task table (percent, base / reversed), 3DFA and 3DFA + BiRoAD.
-PAPER_TASKS = (
-    "handover",
-    "lift_laptop",
-    "pick_up_plate",
-    "put_bottle_in_fridge",
-    "put_item_in_drawer",
-    "sweep_to_dustpan",
-    "take_tray_out_of_oven",
-    "take_shoes_out_of_box",
-)
-PAPER_PER_TASK = {
-    ("3DFA", "95_5"): [(100, 84), (100, 20), (64, 44), (80, 22), (90, 24), (50, 74), (88, 90), (78, 42)],
-    ("3DFA + BiRoAD", "95_5"): [
-        (96, 86),
-        (96, 78),
-        (72, 66),
-        (92, 22),
-        (94, 42),
-        (86, 32),
-        (94, 86),
-        (94, 94),
-    ],
-    ("3DFA", "50_50"): [(86, 94), (78, 14), (64, 74), (88, 8), (82, 96), (46, 68), (74, 86), (78, 100)],
-    ("3DFA + BiRoAD", "50_50"): [
-        (92, 98),
-        (76, 92),
-        (84, 82),
-        (92, 46),
-        (90, 96),
-        (50, 52),
-        (80, 76),
-        (100, 60),
-    ],
-}
-# The paper's main table: Config.-level avg (base, rev), Mean, HM, Worst, Gap.
-PAPER_ROWS = {
-    ("3DFA", "95_5"): (81.25, 50.00, 65.62, 56.56, 46.75, 37.75),
-    ("3DFA + BiRoAD", "95_5"): (90.50, 63.25, 76.88, 71.21, 63.25, 27.25),
-    ("3DFA", "50_50"): (74.50, 67.50, 71.00, 63.42, 56.50, 29.00),
-    ("3DFA + BiRoAD", "50_50"): (83.00, 75.25, 79.12, 77.41, 71.50, 15.25),
-}
+from tests.helpers import PAPER_PER_TASK, PAPER_ROWS, PAPER_TASKS
 
 
 def test_reproduces_the_paper_row_for_3dfa_at_95_5():

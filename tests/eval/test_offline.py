@@ -7,14 +7,14 @@ import json
 import numpy as np
 import pytest
 import torch
-from torch import nn
 
 from biroad.cli.main import main
 from biroad.data import open_dataset, store_path
 from biroad.eval.offline import keypose_error_table, keypose_errors
+from tests.helpers import ScriptedPolicy
 
 
-class _Oracle(nn.Module):
+class _Oracle(ScriptedPolicy):
     """Predicts the demonstrated keypose, the left arm's position shifted by ``shift`` (m) at keypose ``at``;
     with ``flip``, the right arm's rotation turned a half turn there as well."""
 
@@ -23,13 +23,13 @@ class _Oracle(nn.Module):
         self.shift, self.at, self.flip = shift, at, flip
 
     def predict(self, batch, generator=None):
-        out = batch["action"][:, -1].clone().float()
+        out = batch["action"][:, 0].clone().float()
         at = batch["step"] == self.at
         out[at, 0, 0] += self.shift
         if self.flip:  # (a, b, c, d) -> (-d, c, -b, a): a quaternion whose dot with the first is 0, i.e. 180 degrees
             q = out[at, 1, 3:7]
             out[at, 1, 3:7] = torch.stack([-q[:, 3], q[:, 2], -q[:, 1], q[:, 0]], dim=-1)
-        return out
+        return out[:, None]  # (B, 1, 2, 8)
 
 
 def test_errors_are_split_by_keypose_index(tiny_store):
@@ -61,7 +61,7 @@ def test_a_half_turn_right_in_position_shows_in_the_rotation(tiny_store):
 
 def test_errors_of_a_trained_checkpoint_are_deterministic_and_cli_writes_json(tiny_store, tiny_run, tmp_path, capsys):
     run = tiny_run
-    from biroad.train.checkpoint import load_policy
+    from biroad.policies.checkpoint import load_policy
 
     val = store_path(tiny_store, "val")
     a = keypose_errors(load_policy(run), val, seed=3)

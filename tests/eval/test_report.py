@@ -11,23 +11,7 @@ import pytest
 
 from biroad.eval.report import per_task_table, plot_per_task, summary_table, write_report
 from biroad.eval.results import RESULTS_SCHEMA_VERSION, Results, composition_label, task_label
-
-from .test_metrics import PAPER_PER_TASK, PAPER_ROWS, PAPER_TASKS
-
-
-def paper_results(*, outcomes: bool = False) -> Results:
-    """The paper's 3DFA rows; with ``outcomes``, as 50 episodes per configuration."""
-    res = Results()
-    for (method, comp), rows in PAPER_PER_TASK.items():
-        for task, (b, r) in zip(PAPER_TASKS, rows, strict=True):
-            for cfg, rate in (("base", b), ("reversed", r)):
-                if outcomes:
-                    k = rate // 2
-                    eps = [{"seed": 10_000 + i, "success": i < k} for i in range(50)]
-                    res.add(method, comp, task, cfg, episodes=eps)
-                else:
-                    res.add(method, comp, task, cfg, success_rate=rate)
-    return res
+from tests.helpers import PAPER_ROWS, PAPER_TASKS, paper_results
 
 
 def test_names():

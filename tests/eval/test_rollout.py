@@ -10,6 +10,7 @@ from biroad.data import eval_episodes
 from biroad.eval.report import summary_table
 from biroad.eval.results import Results
 from biroad.eval.rollout import EvalConfig, evaluate, read_records
+from tests.helpers import ScriptedPolicy
 
 
 @pytest.fixture(scope="module")
@@ -37,8 +38,8 @@ def test_evaluation_records_resumes_and_writes_results(run, tmp_path, monkeypatc
     lines = (out / "episodes.jsonl").read_text().splitlines()
     (out / "episodes.jsonl").write_text("\n".join(lines[:3]) + "\n" + lines[3][:20])
     calls = []
-    real = ro.run_episode
-    monkeypatch.setattr(ro, "run_episode", lambda *a: calls.append(a) or real(*a))
+    real = ro.EpisodeRunner.run
+    monkeypatch.setattr(ro.EpisodeRunner, "run", lambda self, *a, **kw: calls.append(a) or real(self, *a, **kw))
     evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=2, progress=False))
     assert len(calls) == 1
     again = read_records(out / "episodes.jsonl")
@@ -70,8 +71,8 @@ def test_inference_settings_are_recorded_and_one_folder_holds_one_evaluation(run
     before = (out / "episodes.jsonl").read_text()
     # the same settings resume (nothing to redo); other settings, another checkpoint or limit are refused
     calls = []
-    real = ro.run_episode
-    monkeypatch.setattr(ro, "run_episode", lambda *a: calls.append(a) or real(*a))
+    real = ro.EpisodeRunner.run
+    monkeypatch.setattr(ro.EpisodeRunner, "run", lambda self, *a, **kw: calls.append(a) or real(self, *a, **kw))
     evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=1, inference=flat, progress=False))
     assert calls == []
     for cfg in (
@@ -89,3 +90,39 @@ def test_inference_settings_are_recorded_and_one_folder_holds_one_evaluation(run
     with pytest.raises(ValueError, match="trained architecture"):
         evaluate(EvalConfig(checkpoint=str(run), out=str(tmp_path / "e2"), inference={"num_heads": 1}, progress=False))
     assert not (tmp_path / "e2").exists()
+
+
+class _Chunked(ScriptedPolicy):
+    """Keeps both arms where they are, three keyposes per chunk; counts its resets and predictions."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.config.action_horizon = 3
+        self.resets, self.predictions = 0, 0
+
+    def reset(self) -> None:
+        self.resets += 1
+        super().reset()
+
+    def predict(self, batch, generator=None):
+        self.predictions += 1
+        return batch["proprio"][:, -1:].expand(-1, 3, -1, -1).clone()  # (1, 3, 2, 8)
+
+
+def test_every_rollout_resets_the_policy_and_plays_its_chunks_out():
+    from biroad.eval.drift import closed_loop_drift, expert_handoff, first_moves
+    from biroad.eval.rollout import EpisodeRunner
+
+    policy = _Chunked()
+    runner = EpisodeRunner(policy, max_steps=7)
+    seeds = eval_episodes("handover", "base", 2)
+    records = [runner.run("handover", "base", s) for s in seeds]
+    runner.close()
+    assert [r["steps"] for r in records] == [7, 7] and all(r["failure_reason"] == "timeout" for r in records)
+    # 7 keyposes a chunk of 3 at a time: 3 predictions an episode, none carried into the next
+    assert (policy.resets, policy.predictions) == (2, 6)
+    policy.resets = 0
+    closed_loop_drift(policy, "handover", "base", episodes=1, max_steps=2)
+    expert_handoff(policy, "handover", "base", expert_steps=[0, 1], episodes=1, max_steps=2)
+    first_moves(policy, "handover", "base", episodes=1)
+    assert policy.resets == 1 + 2 + 1  # every episode of every diagnostic starts afresh

@@ -10,43 +10,9 @@ from biroad.policies import get_policy, list_policies, make_policy, register_pol
 from biroad.policies.common.attention import AttentionBlock
 from biroad.policies.common.geometry import depth_to_pcd, farthest_point_sampling, quat_to_6d, sixd_to_quat
 from biroad.policies.common.text import Tokenizer, build_vocab
-from biroad.policies.flow_actor import PLACEMENTS, STAGES
+from biroad.policies.flow_actor import PLACEMENTS, STAGES, TRAIN_DEFAULTS
 from biroad.sim.render import depth_to_points
-
-INSTRUCTIONS = ("hand the item over to the other arm", "pick up the plate")
-
-
-def synthetic_batch(policy, b: int = 2, seed: int = 0) -> dict:
-    g = torch.Generator().manual_seed(seed)
-    cfg = policy.config
-    n, h = len(cfg.cameras), cfg.image_size
-    k = torch.tensor([[h, 0, (h - 1) / 2], [0, h, (h - 1) / 2], [0, 0, 1.0]])
-    e = torch.eye(4)
-    e[:3, 3] = torch.tensor([1.5, 0.0, 1.5])
-    e[:3, :3] = torch.tensor([[0.0, 0, -1], [1, 0, 0], [0, -1, 0]])  # looking along -x
-    quat = torch.nn.functional.normalize(torch.randn(b, 2, 4, generator=g), dim=-1)
-    pose = torch.cat(
-        [
-            torch.rand(b, 2, 3, generator=g) * 0.4 + torch.tensor([0.3, -0.2, 0.8]),
-            quat,
-            (torch.rand(b, 2, 1, generator=g) > 0.5).float(),
-        ],
-        dim=-1,
-    )
-    return {
-        "rgb": torch.randint(0, 255, (b, n, 3, h, h), generator=g, dtype=torch.uint8),
-        "depth": 1.0 + torch.rand(b, n, h, h, generator=g),
-        "intrinsics": k.expand(b, n, 3, 3).clone(),
-        "extrinsics": e.expand(b, n, 4, 4).clone(),
-        "proprio": pose[:, None].expand(b, cfg.nhist, 2, 8).clone(),
-        "action": pose[:, None],
-        "instruction": [INSTRUCTIONS[i % 2] for i in range(b)],
-    }
-
-
-def fitted(policy):
-    policy.fit_normalizer({"pos_min": torch.tensor([0.2, -0.5, 0.75]), "pos_max": torch.tensor([0.8, 0.5, 1.3])})
-    return policy
+from tests.helpers import INSTRUCTIONS, fitted, synthetic_batch
 
 
 @pytest.mark.parametrize("name", list_policies())
@@ -64,8 +30,8 @@ def test_every_policy_and_preset_trains_and_predicts(name, preset, biroad):
     assert all(g is not None for g in grads[:5])
     policy.eval()
     out = policy.predict(batch, generator=torch.Generator().manual_seed(1))
-    assert out.shape == (2, 2, 8) and torch.isfinite(out).all()
-    torch.testing.assert_close(out[..., 3:7].norm(dim=-1), torch.ones(2, 2))
+    assert out.shape == (2, policy.action_horizon, 2, 8) and torch.isfinite(out).all()
+    torch.testing.assert_close(out[..., 3:7].norm(dim=-1), torch.ones(2, policy.action_horizon, 2))
     assert set(out[..., 7].unique().tolist()) <= {0.0, 1.0}
     again = policy.predict(batch, generator=torch.Generator().manual_seed(1))
     torch.testing.assert_close(out, again)  # seeded inference is deterministic
@@ -173,7 +139,7 @@ def test_position_anchor_points_at_what_the_policy_sees():
     assert enc["anchor_keys"].shape[1] == enc["scene"].shape[1] + 2 * policy.config.nhist
     mean = policy._unnorm(enc["anchor_xyz"].mean(1))  # (B, 3), metres
     out = policy.predict(batch, generator=torch.Generator().manual_seed(3))
-    torch.testing.assert_close(out[..., :3], mean[:, None].expand(-1, 2, -1), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out[:, 0, :, :3], mean[:, None].expand(-1, 2, -1), atol=1e-5, rtol=1e-5)
     plain = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS))
     assert "anchor_keys" not in plain.encode(batch)
 
@@ -196,7 +162,7 @@ def test_bad_configs_and_inputs_are_refused():
     with pytest.raises(ValueError, match="expected rgb of shape"):
         policy.predict(bad)
     with pytest.raises(ValueError, match="registered already"):
-        register_policy("flow_actor", config=object, presets={"debug": 0, "cpu": 0, "paper": 0})(type(policy))
+        register_policy("flow_actor", config=object, presets=PRESETS3, train_defaults=TRAIN_DEFAULTS)(type(policy))
 
 
 def test_inference_settings_change_how_it_predicts_and_nothing_else():
@@ -215,7 +181,7 @@ def test_inference_settings_change_how_it_predicts_and_nothing_else():
     assert not torch.equal(predict(1), predict(2))
     assert all(torch.equal(weights[k], v) for k, v in policy.state_dict().items())
     assert with_inference(policy, None) is policy and with_inference(policy, {}) is policy
-    # the cpu preset starts from the prior's mean (README, "the flow's noise"); paper is 3DFA's sampler
+    # the cpu preset starts from the prior's mean (docs/results/flow_noise.md); paper is 3DFA's sampler
     assert make_policy("flow_actor", "cpu").config.flow_noise == 0.0
     assert make_policy("flow_actor", "paper").config.flow_noise == 1.0
 
@@ -230,9 +196,13 @@ def test_inference_settings_change_how_it_predicts_and_nothing_else():
         with_inference(policy, {"flow_steps": "many"})
     assert (policy.config.flow_steps, policy.config.flow_noise) == (4, 0.5)  # a refused setting changes nothing
     with pytest.raises(ValueError, match="not fields of"):
-        register_policy("another", config=type(policy.config), presets=PRESETS3, inference_fields=("speed",))(
-            type(policy)
-        )
+        register_policy(
+            "another",
+            config=type(policy.config),
+            presets=PRESETS3,
+            train_defaults=TRAIN_DEFAULTS,
+            inference_fields=("speed",),
+        )(type(policy))
 
 
 PRESETS3 = {"debug": 0, "cpu": 0, "paper": 0}

@@ -77,6 +77,7 @@ def test_reset_is_deterministic(task, cfg, envs):
     assert not np.array_equal(a[C.STATE], c[C.STATE])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("task", "cfg"), CASES)
 def test_expert_succeeds_without_warnings(task, cfg):
     env = sim.make(task, role_config=cfg, cameras=())
@@ -139,6 +140,7 @@ def test_reversed_distribution_mirrors_base_distribution(task):
     assert not np.allclose(yb, yr)  # the streams are independent, not copies
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg", C.ROLE_CONFIGS)
 def test_the_shoebox_expert_puts_the_shoes_into_the_tray_whose_pose_varies_relative_to_the_box(cfg):
     from biroad.sim.tasks import shoes
@@ -162,6 +164,7 @@ def test_the_shoebox_expert_puts_the_shoes_into_the_tray_whose_pose_varies_relat
     env.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg", C.ROLE_CONFIGS)
 def test_the_opener_takes_the_lid_with_its_fingers_a_little_off_the_ridge_and_not_by_standing_on_it(cfg):
     """The fingers close across the ridge; the lid cannot move sideways, so a hand off the ridge's centre
@@ -195,6 +198,7 @@ def test_the_opener_takes_the_lid_with_its_fingers_a_little_off_the_ridge_and_no
     env.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg", C.ROLE_CONFIGS)
 def test_the_taker_closes_its_fingers_across_each_shoe_which_lies_across_the_box(cfg):
     """The shoes lie across the box, so the fingers close on a shoe's sides (5 cm apart), not on its top

@@ -93,6 +93,7 @@ def test_refuses_a_validation_store_collected_otherwise(tiny_store, tmp_path, mo
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
 def test_a_pool_recorded_with_recovery_trains_with_its_own_clean_validation_split(tmp_path):
     from biroad.data import CollectConfig, collect
 
@@ -114,7 +115,7 @@ def test_checkpoint_round_trip_and_mismatch_refusal(tiny_store, tmp_path):
     run = train(cfg(tiny_store, tmp_path / "r", steps=2))
     ckpt = resolve_checkpoint(run)
     policy = load_policy(run).eval()
-    from tests.policies.test_flow_actor import synthetic_batch
+    from tests.helpers import synthetic_batch
 
     batch = synthetic_batch(policy)
     a = policy.predict(batch, generator=torch.Generator().manual_seed(0))

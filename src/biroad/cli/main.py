@@ -5,9 +5,24 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from biroad import __version__
+
+
+def _default(config_class: type, name: str):
+    """The default of field ``name`` of a config dataclass (so the command line never copies one)."""
+    import dataclasses
+
+    f = config_class.__dataclass_fields__[name]
+    return f.default_factory() if f.default is dataclasses.MISSING else f.default
+
+
+def _arg_default(fn, name: str):
+    """The default of keyword ``name`` of library function ``fn``."""
+    import inspect
+
+    return inspect.signature(fn).parameters[name].default
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -120,10 +135,14 @@ def _train(args: argparse.Namespace) -> int:
     from biroad.train import TrainConfig, train
 
     overrides = {}
+    if args.biroad == "none" and (args.placement or args.mode or args.per_stage):
+        raise ValueError("--placement, --mode and --per-stage set up BiRoAD: give --biroad biroad (or paired_mlp) too")
     if args.biroad != "none":
-        overrides.update(
-            biroad=args.biroad, biroad_placement=args.placement, biroad_mode=args.mode, biroad_shared=not args.per_stage
-        )
+        overrides["biroad"] = args.biroad
+        given = {"biroad_placement": args.placement, "biroad_mode": args.mode}
+        overrides.update({k: v for k, v in given.items() if v is not None})  # else the policy's default
+        if args.per_stage:
+            overrides["biroad_shared"] = False
     overrides.update(_settings(args.set))
     cfg = TrainConfig(
         data=args.data,
@@ -148,8 +167,6 @@ def _train(args: argparse.Namespace) -> int:
         method=args.method,
         progress=not args.no_progress,
     )
-    import os
-
     run = train(cfg, resume=args.resume)
     if int(os.environ.get("RANK", 0)) == 0:
         print(f"run folder: {run} (best checkpoint: {run / 'best.json'})")
@@ -202,7 +219,7 @@ def _rows_out(args: argparse.Namespace):
 
 def _keypose_errors(args: argparse.Namespace) -> int:
     from biroad.eval.offline import keypose_error_table, keypose_errors
-    from biroad.train.checkpoint import load_policy
+    from biroad.policies.checkpoint import load_policy
 
     write = _rows_out(args)
     policy = load_policy(args.checkpoint, inference=_settings(args.set))
@@ -216,12 +233,10 @@ def _over_episodes(args: argparse.Namespace, rows_of, table) -> int:
     """A diagnostic that rolls a checkpoint out per task and configuration: print its table, write its rows."""
     import torch
 
-    from biroad.train.checkpoint import load_policy
+    from biroad.policies.checkpoint import load_policy
 
     write = _rows_out(args)
-    # one thread, as the evaluation's workers: the flow's sums then run in the same order, so these episodes
-    # are the evaluation's to the last bit (with 2 threads one of 20 shoebox handoffs came out otherwise)
-    torch.set_num_threads(1)
+    torch.set_num_threads(1)  # as the evaluation's workers: then these episodes are the evaluation's to the bit
     policy = load_policy(args.checkpoint, inference=_settings(args.set)).eval()
     rows = [r for task in args.tasks for rc in args.configs for r in rows_of(policy, task, rc)]
     print(table(rows))
@@ -285,228 +300,198 @@ def _tasks(args: argparse.Namespace) -> int:
     return 0
 
 
-def _episode_diagnostic(
-    sub, name: str, *, help: str, description: str, episodes: int, max_steps: bool = True, out_help: str = ""
-) -> argparse.ArgumentParser:
-    """The parser of a diagnostic that rolls a checkpoint out on evaluation episodes (``_over_episodes``)."""
-    from biroad.sim.constants import ROLE_CONFIGS
+def _diagnostic_args(p: argparse.ArgumentParser, *, episodes: int, max_steps: bool = True, out_help: str = "") -> None:
+    """The arguments of a diagnostic that rolls a checkpoint out on evaluation episodes (``_over_episodes``)."""
+    from biroad.constants import DEFAULT_MAX_STEPS, ROLE_CONFIGS
 
-    parser = sub.add_parser(name, help=help, description=description)
-    parser.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
-    parser.add_argument("--tasks", nargs="+", required=True, help="task names")
-    parser.add_argument("--configs", nargs="+", default=list(ROLE_CONFIGS), choices=ROLE_CONFIGS)
-    parser.add_argument("--episodes", type=int, default=episodes, help="evaluation episodes per task and configuration")
+    p.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
+    p.add_argument("--tasks", nargs="+", required=True, help="task names")
+    p.add_argument("--configs", nargs="+", default=list(ROLE_CONFIGS), choices=ROLE_CONFIGS)
+    p.add_argument("--episodes", type=int, default=episodes, help="evaluation episodes per task and configuration")
     if max_steps:
-        parser.add_argument("--max-steps", type=int, default=25)
-    parser.add_argument("--out", default=None, help=out_help or "also write the rows as JSON here")
-    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    parser.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
-    return parser
+        p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS, help="keyposes per episode at most")
+    p.add_argument("--out", default=None, help=out_help or "also write the rows as JSON here")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="biroad",
-        description="Role-adaptive bimanual robot learning: benchmark, policies, metrics.",
-    )
-    parser.add_argument("--version", action="version", version=f"biroad {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-
-    rep = sub.add_parser(
-        "report",
-        help="render a results file as the paper's tables (Markdown/LaTeX/TSV) and a bar plot",
-        description="Render a results file (schema: biroad.eval.results) in the paper's layouts.",
-    )
-    rep.add_argument("results", help="path of a results JSON file")
-    rep.add_argument(
+def _report_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("results", help="path of a results JSON file")
+    p.add_argument(
         "--format",
         choices=("markdown", "latex", "tsv"),
         default="markdown",
         help="format printed to stdout (default: markdown)",
     )
-    rep.add_argument("--out", default=None, help="also write every format and per_task.png here")
-    rep.add_argument("--no-ci", action="store_true", help="leave confidence intervals out")
-    rep.add_argument("--no-plot", action="store_true", help="with --out: skip the PNG plot")
-    rep.set_defaults(func=_report)
+    p.add_argument("--out", default=None, help="also write every format and per_task.png here")
+    p.add_argument("--no-ci", action="store_true", help="leave confidence intervals out")
+    p.add_argument("--no-plot", action="store_true", help="with --out: skip the PNG plot")
 
-    from biroad.sim.constants import CAMERAS, DEFAULT_CAMERAS, FRONT, ROLE_CONFIGS
 
-    demo = sub.add_parser(
-        "sim-demo",
-        help="write a video of a task's scripted expert (.mp4 or .gif)",
-        description="Film the scripted expert of one episode, so you can watch a task.",
+def _sim_demo_args(p: argparse.ArgumentParser) -> None:
+    from biroad.constants import CAMERAS, ROLE_CONFIGS
+    from biroad.sim.video import record_expert_video
+
+    default = lambda name: _arg_default(record_expert_video, name)  # noqa: E731
+    p.add_argument("task", help="task name (see 'biroad tasks')")
+    p.add_argument("--role-config", choices=ROLE_CONFIGS, default=ROLE_CONFIGS[0], help="role configuration")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    p.add_argument("--out", default="demo.mp4", help="video file, .mp4 or .gif (default demo.mp4)")
+    p.add_argument("--camera", choices=CAMERAS, default=default("camera"), help="camera to film from")
+    p.add_argument("--size", type=int, default=default("size"), help="image size in pixels (default %(default)s)")
+    p.add_argument("--fps", type=int, default=default("fps"), help="frames per second of simulated time")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing video file")
+
+
+def _collect_args(p: argparse.ArgumentParser) -> None:
+    from biroad.constants import CAMERAS
+    from biroad.data.collection import CollectConfig
+
+    default = lambda name: _default(CollectConfig, name)  # noqa: E731
+    p.add_argument("--tasks", nargs="+", default=["all"], help="task names, or 'all' (default)")
+    p.add_argument("--out", required=True, help="folder for train.zarr and val.zarr")
+    p.add_argument(
+        "--workers", type=int, default=default("workers"), help="simulator processes, one per core (default 1)"
     )
-    demo.add_argument("task", help="task name (see 'biroad tasks')")
-    demo.add_argument("--role-config", choices=ROLE_CONFIGS, default="base", help="role configuration")
-    demo.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
-    demo.add_argument("--out", default="demo.mp4", help="video file, .mp4 or .gif (default demo.mp4)")
-    demo.add_argument("--camera", choices=CAMERAS, default=FRONT, help="camera to film from")
-    demo.add_argument("--size", type=int, default=256, help="image size in pixels (default 256)")
-    demo.add_argument("--fps", type=int, default=25, help="frames per second of simulated time")
-    demo.add_argument("--overwrite", action="store_true", help="replace an existing video file")
-    demo.set_defaults(func=_sim_demo)
-
-    col = sub.add_parser(
-        "collect",
-        help="record scripted-expert demonstrations into Zarr stores (train and val splits)",
-        description="Record demonstrations; resumable: run the same command again to continue.",
+    p.add_argument(
+        "--train-episodes",
+        type=int,
+        default=default("train_episodes"),
+        help="training pool per task and configuration (default %(default)s)",
     )
-    col.add_argument("--tasks", nargs="+", default=["all"], help="task names, or 'all' (default)")
-    col.add_argument("--out", required=True, help="folder for train.zarr and val.zarr")
-    col.add_argument("--workers", type=int, default=1, help="simulator processes, one per core (default 1)")
-    col.add_argument("--train-episodes", type=int, default=95, help="training pool per task and configuration")
-    col.add_argument("--val-episodes", type=int, default=10, help="validation episodes per task and configuration")
-    col.add_argument("--cameras", nargs="+", default=list(DEFAULT_CAMERAS), choices=CAMERAS, help="cameras")
-    col.add_argument("--image-size", type=int, default=128, help="image side in pixels (default 128)")
-    col.add_argument(
+    p.add_argument(
+        "--val-episodes",
+        type=int,
+        default=default("val_episodes"),
+        help="validation episodes per task and configuration (default %(default)s)",
+    )
+    p.add_argument("--cameras", nargs="+", default=list(default("cameras")), choices=CAMERAS, help="cameras")
+    p.add_argument(
+        "--image-size", type=int, default=default("image_size"), help="image side in pixels (default %(default)s)"
+    )
+    p.add_argument(
         "--nhist",
         type=int,
-        default=3,
-        help="keyposes of proprioception history per row (default 3, as 3DFA); a policy trained on the store "
-        "uses the same",
+        default=default("nhist"),
+        help="keyposes of proprioception history per row (default %(default)s, as 3DFA); a policy trained on the "
+        "store uses the same",
     )
-    col.add_argument("--splits", nargs="+", default=["train", "val"], choices=("train", "val"))
-    col.add_argument(
+    p.add_argument("--splits", nargs="+", default=list(default("splits")), choices=default("splits"))
+    p.add_argument(
         "--perturb",
         type=float,
-        default=0.0,
+        default=default("perturb"),
         metavar="METRES",
         help="recovery demonstrations (DART): send arms that hold nothing (open), or a door, lid or drawer, to their "
         "keyposes displaced by this much noise (std per axis, m; e.g. 0.015) and label with the expert's keyposes; "
         "training split only (default 0: clean)",
     )
-    col.add_argument(
+    p.add_argument(
         "--push-scale",
         type=_fraction,
-        default=0.0,
+        default=default("push_scale"),
         metavar="FRACTION",
         help="with --perturb, displace closed, empty grippers (pushers) too, by this fraction of the noise, a "
         "decimal or a fraction (e.g. 1/3, what biroad bench uses; 0.3333 records a different pool; default 0: not "
         "displaced)",
     )
-    col.add_argument("--no-progress", action="store_true", help="no progress bar")
-    col.set_defaults(func=_collect)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    tr = sub.add_parser(
-        "train",
-        help="train a policy on a composition of a demonstration store",
-        description="Train a policy; --resume continues a run exactly.",
-    )
-    tr.add_argument("--data", required=True, help="training store (DIR/train.zarr)")
-    tr.add_argument("--val", default=None, help="validation store (DIR/val.zarr): picks the best checkpoint")
-    tr.add_argument("--out", required=True, help="run folder")
-    tr.add_argument("--policy", default="flow_actor", help="registered policy (default flow_actor)")
-    tr.add_argument("--preset", default="cpu", help="debug | cpu | paper")
-    tr.add_argument("--composition", default="50_50", help="A_B: A base, B reversed episodes per family")
-    tr.add_argument("--tasks", nargs="+", default=None, help="tasks (default: all in the store)")
-    tr.add_argument("--biroad", choices=("none", "biroad", "paired_mlp"), default="none")
-    tr.add_argument("--placement", default="full", help="early | middle | late | middle_late | full")
-    tr.add_argument("--mode", default="residual", choices=("residual", "direct"))
-    tr.add_argument("--per-stage", action="store_true", help="one BiRoAD module per stage (default: shared)")
-    tr.add_argument("--augment", choices=("none", "arm_swap", "mirror"), default="none")
-    tr.add_argument("--oversample", action="store_true", help="minority oversampling")
-    tr.add_argument("--set", nargs="*", help="policy config overrides FIELD=VALUE")
-    tr.add_argument("--steps", type=int, default=None)
-    tr.add_argument("--batch-size", type=int, default=None)
-    tr.add_argument("--lr", type=float, default=None)
-    tr.add_argument("--ema", type=float, default=None, help="EMA decay, e.g. 0.999")
-    tr.add_argument("--val-every", type=int, default=500)
-    tr.add_argument("--ckpt-every", type=int, default=1000)
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--workers", type=int, default=0, help="DataLoader workers")
-    tr.add_argument("--device", default="auto", help="auto | cpu | cuda")
-    tr.add_argument("--method", default=None, help="name in results (default derived, e.g. '3DFA + BiRoAD')")
-    tr.add_argument("--resume", action="store_true")
-    tr.add_argument("--no-progress", action="store_true")
-    tr.set_defaults(func=_train)
 
-    ev = sub.add_parser(
-        "eval",
-        help="roll a checkpoint out on the held-out evaluation episodes",
-        description="Evaluate a checkpoint; resumable (finished episodes are kept).",
-    )
-    ev.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
-    ev.add_argument("--out", required=True, help="folder for episodes.jsonl and results.json")
-    ev.add_argument("--tasks", nargs="+", default=None, help="default: the tasks the policy was trained on")
-    ev.add_argument("--episodes", type=int, default=50, help="per task and configuration (default 50)")
-    ev.add_argument("--workers", type=int, default=1)
-    ev.add_argument("--max-steps", type=int, default=25)
-    ev.add_argument("--method", default=None)
-    ev.add_argument("--videos", type=int, default=0, help="film the first N episodes per task and configuration")
-    ev.add_argument("--no-progress", action="store_true")
-    ev.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
-    ev.set_defaults(func=_eval)
+def _train_args(p: argparse.ArgumentParser) -> None:
+    from biroad.data.dataset import AUGMENTS
+    from biroad.policies.base import list_policies, list_presets
+    from biroad.policies.flow_actor import BIROAD_MODES, BIROAD_VARIANTS, PLACEMENTS
+    from biroad.train import TrainConfig
 
-    ke = sub.add_parser(
-        "keypose-errors",
-        help="offline errors of a checkpoint on a store, per task, configuration and keypose index",
-        description="Predict every row of a demonstration store (e.g. DIR/val.zarr) and print the errors per "
-        "keypose index: a keypose the policy cannot read from the scene stands out from those that follow "
-        "from the previous pose.",
+    default = lambda name: _default(TrainConfig, name)  # noqa: E731
+    p.add_argument("--data", required=True, help="training store (DIR/train.zarr)")
+    p.add_argument("--val", default=None, help="validation store (DIR/val.zarr): picks the best checkpoint")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument(
+        "--policy", default=default("policy"), choices=list_policies(), help="registered policy (default %(default)s)"
     )
-    ke.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
-    ke.add_argument("--data", required=True, help="demonstration store, e.g. DIR/val.zarr")
-    ke.add_argument("--tasks", nargs="+", default=None, help="default: every task in the store")
-    ke.add_argument("--seed", type=int, default=0, help="seed of the flow's noise")
-    ke.add_argument("--out", default=None, help="also write the rows as JSON here")
-    ke.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    ke.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
-    ke.set_defaults(func=_keypose_errors)
+    p.add_argument("--preset", default=default("preset"), choices=list_presets(), help="size (default %(default)s)")
+    p.add_argument("--composition", default=default("composition"), help="A_B: A base, B reversed episodes per family")
+    p.add_argument("--tasks", nargs="+", default=None, help="tasks (default: all in the store)")
+    p.add_argument("--biroad", choices=["none", *(v for v in BIROAD_VARIANTS if v)], default="none")
+    p.add_argument("--placement", default=None, choices=list(PLACEMENTS), help="BiRoAD's stages (default: full)")
+    p.add_argument("--mode", default=None, choices=BIROAD_MODES, help="BiRoAD's update (default: residual)")
+    p.add_argument("--per-stage", action="store_true", help="one BiRoAD module per stage (default: shared)")
+    p.add_argument("--augment", choices=["none", *(a for a in AUGMENTS if a)], default="none")
+    p.add_argument("--oversample", action="store_true", help="minority oversampling")
+    p.add_argument("--set", nargs="*", help="policy config overrides FIELD=VALUE")
+    p.add_argument("--steps", type=int, default=None, help="default: the preset's")
+    p.add_argument("--batch-size", type=int, default=None, help="per process (default: the preset's)")
+    p.add_argument("--lr", type=float, default=None, help="default: the preset's")
+    p.add_argument("--ema", type=float, default=None, help="EMA decay, e.g. 0.999 (default: the preset's; 0: none)")
+    p.add_argument("--val-every", type=int, default=default("val_every"))
+    p.add_argument("--ckpt-every", type=int, default=default("ckpt_every"))
+    p.add_argument("--seed", type=int, default=default("seed"))
+    p.add_argument("--workers", type=int, default=default("num_workers"), help="DataLoader workers")
+    p.add_argument("--device", default=default("device"), choices=("auto", "cpu", "cuda"))
+    p.add_argument("--method", default=None, help="name in results (default derived, e.g. '3DFA + BiRoAD')")
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
 
-    dr = _episode_diagnostic(
-        sub,
-        "drift",
-        help="teacher-forced against closed-loop keypose errors of a checkpoint, per step of evaluation episodes",
-        description="Run evaluation episodes twice: predicting from the expert's observations (teacher-forced) "
-        "and in closed loop, and print per step how far each prediction is from the expert's keypose and how "
-        "far the arms have drifted from the expert's path.",
-        episodes=5,
-        out_help="also write the per-step rows as JSON here",
-    )
-    dr.set_defaults(func=_drift)
 
-    ho = _episode_diagnostic(
-        sub,
-        "handoff",
-        help="success of a checkpoint when the expert plays the first k keyposes of each episode",
-        description="Roll evaluation episodes out with the scripted expert playing the first k keyposes and the "
-        "policy the rest, for each k of --expert-steps: success jumps at the keypose the policy cannot play.",
-        episodes=20,
+def _eval_args(p: argparse.ArgumentParser) -> None:
+    from biroad.eval.rollout import EvalConfig
+
+    default = lambda name: _default(EvalConfig, name)  # noqa: E731
+    p.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
+    p.add_argument("--out", required=True, help="folder for episodes.jsonl and results.json")
+    p.add_argument("--tasks", nargs="+", default=None, help="default: the tasks the policy was trained on")
+    p.add_argument(
+        "--episodes", type=int, default=default("episodes"), help="per task and configuration (default %(default)s)"
     )
-    ho.add_argument(
+    p.add_argument("--workers", type=int, default=default("workers"))
+    p.add_argument("--max-steps", type=int, default=default("max_steps"), help="keyposes per episode at most")
+    p.add_argument("--method", default=None)
+    p.add_argument(
+        "--videos", type=int, default=default("videos"), help="film the first N episodes per task and configuration"
+    )
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
+
+
+def _keypose_errors_args(p: argparse.ArgumentParser) -> None:
+    from biroad.eval.offline import keypose_errors
+
+    p.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
+    p.add_argument("--data", required=True, help="demonstration store, e.g. DIR/val.zarr")
+    p.add_argument("--tasks", nargs="+", default=None, help="default: every task in the store")
+    p.add_argument("--seed", type=int, default=_arg_default(keypose_errors, "seed"), help="seed of the flow's noise")
+    p.add_argument("--out", default=None, help="also write the rows as JSON here")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
+
+
+def _handoff_args(p: argparse.ArgumentParser) -> None:
+    _diagnostic_args(p, episodes=20)
+    p.add_argument(
         "--expert-steps", nargs="+", type=int, required=True, metavar="K", help="keyposes the expert plays, e.g. 0 4 8"
     )
-    ho.set_defaults(func=_handoff)
 
-    ro = _episode_diagnostic(
-        sub,
-        "roles",
-        help="which arm takes which part: each arm's first keypose against the expert's, per task and configuration",
-        description="For evaluation episodes, send each arm where the checkpoint's first keypose says and compare it "
-        "with the expert's first keypose for that arm and for the other: an arm sent nearer the other's target does "
-        "the other's part (e.g. plays the base roles in a reversed episode after base-heavy training).",
-        episodes=10,
-        max_steps=False,
-    )
-    ro.set_defaults(func=_roles)
 
-    from biroad.bench import EXPERIMENTS
+def _bench_args(p: argparse.ArgumentParser) -> None:
+    from biroad.bench import EXPERIMENTS, run_experiment
 
-    be = sub.add_parser(
-        "bench",
-        help="run a named, resumable experiment and print the paper's tables",
-        description="Experiments: " + "; ".join(f"{k}: {v.description}" for k, v in EXPERIMENTS.items()),
+    default = lambda name: _arg_default(run_experiment, name)  # noqa: E731
+    p.description = "Experiments: " + "; ".join(f"{k}: {v.description}" for k, v in EXPERIMENTS.items())
+    p.add_argument("name", choices=sorted(EXPERIMENTS), help="experiment")
+    p.add_argument("--root", default=default("root"), help="results folder (default ./%(default)s)")
+    p.add_argument("--workers", type=int, default=default("workers"), help="simulator processes (default %(default)s)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=default("jobs"),
+        help="trainings side by side, each with its share of the cores (default %(default)s)",
     )
-    be.add_argument("name", choices=sorted(EXPERIMENTS), help="experiment")
-    be.add_argument("--root", default="bench", help="results folder (default ./bench)")
-    be.add_argument("--workers", type=int, default=2, help="simulator processes (default 2)")
-    be.add_argument(
-        "--jobs", type=int, default=1, help="trainings side by side, each with its share of the cores (default 1)"
-    )
-    be.add_argument("--steps", type=int, default=None, help="training steps (default: the experiment's)")
-    be.add_argument("--episodes", type=int, default=None, help="evaluation episodes per task and configuration")
-    be.add_argument("--tasks", nargs="+", default=None, help="restrict to these tasks")
-    be.add_argument(
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: the experiment's)")
+    p.add_argument("--episodes", type=int, default=None, help="evaluation episodes per task and configuration")
+    p.add_argument("--tasks", nargs="+", default=None, help="restrict to these tasks")
+    p.add_argument(
         "--seeds",
         type=int,
         nargs="+",
@@ -514,17 +499,102 @@ def build_parser() -> argparse.ArgumentParser:
         help="training seeds of every method and composition (default: the experiment's, 0); each number of the "
         "tables is then the mean over seeds, with intervals over seeds and episodes. Runs already trained are kept",
     )
-    be.add_argument("--no-progress", action="store_true")
-    be.set_defaults(func=_bench)
+    p.add_argument("--no-progress", action="store_true")
 
-    tasks = sub.add_parser("tasks", help="list the registered task families")
-    tasks.set_defaults(func=_tasks)
 
+# name: (help, description, the function adding its arguments, the function running it)
+COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[..., int]]] = {
+    "report": (
+        "render a results file as the paper's tables (Markdown/LaTeX/TSV) and a bar plot",
+        "Render a results file (schema: biroad.eval.results) in the paper's layouts.",
+        _report_args,
+        _report,
+    ),
+    "sim-demo": (
+        "write a video of a task's scripted expert (.mp4 or .gif)",
+        "Film the scripted expert of one episode, so you can watch a task.",
+        _sim_demo_args,
+        _sim_demo,
+    ),
+    "collect": (
+        "record scripted-expert demonstrations into Zarr stores (train and val splits)",
+        "Record demonstrations; resumable: run the same command again to continue.",
+        _collect_args,
+        _collect,
+    ),
+    "train": (
+        "train a policy on a composition of a demonstration store",
+        "Train a policy; --resume continues a run exactly.",
+        _train_args,
+        _train,
+    ),
+    "eval": (
+        "roll a checkpoint out on the held-out evaluation episodes",
+        "Evaluate a checkpoint; resumable (finished episodes are kept).",
+        _eval_args,
+        _eval,
+    ),
+    "keypose-errors": (
+        "offline errors of a checkpoint on a store, per task, configuration and keypose index",
+        "Predict every row of a demonstration store (e.g. DIR/val.zarr) and print the errors per keypose index: a "
+        "keypose the policy cannot read from the scene stands out from those that follow from the previous pose.",
+        _keypose_errors_args,
+        _keypose_errors,
+    ),
+    "drift": (
+        "teacher-forced against closed-loop keypose errors of a checkpoint, per step of evaluation episodes",
+        "Run evaluation episodes twice: predicting from the expert's observations (teacher-forced) and in closed "
+        "loop, and print per step how far each prediction is from the expert's keypose and how far the arms have "
+        "drifted from the expert's path.",
+        lambda p: _diagnostic_args(p, episodes=5, out_help="also write the per-step rows as JSON here"),
+        _drift,
+    ),
+    "handoff": (
+        "success of a checkpoint when the expert plays the first k keyposes of each episode",
+        "Roll evaluation episodes out with the scripted expert playing the first k keyposes and the policy the rest, "
+        "for each k of --expert-steps: success jumps at the keypose the policy cannot play.",
+        _handoff_args,
+        _handoff,
+    ),
+    "roles": (
+        "which arm takes which part: each arm's first keypose against the expert's, per task and configuration",
+        "For evaluation episodes, send each arm where the checkpoint's first keypose says and compare it with the "
+        "expert's first keypose for that arm and for the other: an arm sent nearer the other's target does the "
+        "other's part (e.g. plays the base roles in a reversed episode after base-heavy training).",
+        lambda p: _diagnostic_args(p, episodes=10, max_steps=False),
+        _roles,
+    ),
+    "bench": (
+        "run a named, resumable experiment and print the paper's tables",
+        "Run a named experiment.",
+        _bench_args,
+        _bench,
+    ),
+    "tasks": ("list the registered task families", "List the registered task families.", lambda p: None, _tasks),
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``biroad`` parser. ``only``: give just that command its arguments (what ``main`` parses; the others
+    keep their help line), so a command imports only what its own options need (``report`` no torch)."""
+    parser = argparse.ArgumentParser(
+        prog="biroad",
+        description="Role-adaptive bimanual robot learning: benchmark, policies, metrics.",
+    )
+    parser.add_argument("--version", action="version", version=f"biroad {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (help, description, add_arguments, run) in COMMANDS.items():
+        p = sub.add_parser(name, help=help, description=description)
+        p.set_defaults(func=run)
+        if only is None or only == name:
+            add_arguments(p)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), "")  # the first word; "" for --help, --version
+    parser = build_parser(only=command if command in COMMANDS else "")
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

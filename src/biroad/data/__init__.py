@@ -2,7 +2,7 @@
 
 from biroad.data.augment import mirror, swap_arms
 from biroad.data.collection import CollectConfig, CollectReport, collect, resolve_tasks
-from biroad.data.dataset import KeyposeDataset, parse_composition
+from biroad.data.dataset import KeyposeDataset, collate, iter_batches, parse_composition, to_device
 from biroad.data.seeds import SEED_RANGES, eval_episodes, seed_range
 from biroad.data.store import SCHEMA_VERSION, DemoStore, StoreError, open_dataset, store_path
 
@@ -14,8 +14,10 @@ __all__ = [
     "DemoStore",
     "KeyposeDataset",
     "StoreError",
+    "collate",
     "collect",
     "eval_episodes",
+    "iter_batches",
     "mirror",
     "open_dataset",
     "parse_composition",
@@ -23,4 +25,5 @@ __all__ = [
     "seed_range",
     "store_path",
     "swap_arms",
+    "to_device",
 ]

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from biroad.sim import constants as C
+from biroad import constants as C
 from biroad.sim.geometry import canonical_quat
 
 _MIRROR_PARTNER = {

@@ -35,7 +35,7 @@ from biroad.sim import constants as C
 
 DEFAULT_TRAIN_EPISODES = 95  # per task and configuration: enough for 50:50 and 95:5
 DEFAULT_VAL_EPISODES = 10  # an independent 50:50 validation set (10 + 10 per family)
-DEFAULT_NHIST = 3
+DEFAULT_NHIST = C.DEFAULT_NHIST  # proprioception history per row (3DFA: 3)
 MAX_FAILURE_RATE = 0.5  # stop when a stream's expert fails more often than this (after 20 tries)
 
 

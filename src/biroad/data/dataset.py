@@ -12,14 +12,20 @@ Options (the data-level baselines):
 * ``oversample=True`` — the paper's minority oversampling: within each task the rows of the smaller
   configuration are repeated (in a seeded order) until both configurations are equally frequent.
 
+``action_horizon=K`` serves ``action`` as ``(K, 2, 8)``: the row's keypose and the K - 1 after it in the
+same episode, the episode's last keypose repeated past its end (chunked policies; K = 1 is the row's own
+keypose, ``(1, 2, 8)``).
+
 Augmentation randomness comes from ``(seed, epoch, index)``: the same seed and epoch give the same
-samples in any worker; call ``set_epoch`` every epoch. Samples are dicts of numpy arrays (the default
-``DataLoader`` collate turns them into tensors).
+samples in any worker; call ``set_epoch`` every epoch. Samples are dicts of numpy arrays (``collate`` turns
+a list of them into a batch of tensors; ``iter_batches`` gives a dataset's rows in order, as validation
+reads them).
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -60,15 +66,19 @@ class KeyposeDataset(Dataset):
         oversample: bool = False,
         seed: int = 0,
         validate: bool = True,
+        action_horizon: int = 1,
     ) -> None:
         if augment not in AUGMENTS:
             raise ValueError(f"augment must be one of {AUGMENTS}, got {augment!r}")
+        if isinstance(action_horizon, bool) or not isinstance(action_horizon, int) or action_horizon < 1:
+            raise ValueError(f"action_horizon is a number of keyposes, a whole number >= 1, got {action_horizon!r}")
         store = path if isinstance(path, DemoStore) else open_dataset(path, check_values=validate)
         self.store = store
         self.composition = composition
         self.augment = augment
         self.oversample = oversample
         self.seed = seed
+        self.action_horizon = action_horizon
         self.epoch = 0
         self.cameras = store.settings.cameras
         self.tasks = list(tasks) if tasks is not None else list(store.tasks)
@@ -79,6 +89,7 @@ class KeyposeDataset(Dataset):
 
         # select the first n episodes of each (task, configuration) pool
         rows: list[np.ndarray] = []
+        ahead: list[np.ndarray] = []  # per loaded row, the positions of its next K keyposes among the loaded rows
         self.counts: dict[str, dict[str, int]] = {}
         for task in self.tasks:
             for cfg, want in ((0, n_base), (1, n_rev)):
@@ -94,8 +105,12 @@ class KeyposeDataset(Dataset):
                     "rows": int(chosen[:, 4].sum()),
                 }
                 for _, _, _, start, n in chosen:
+                    first = sum(len(r) for r in rows)
                     rows.append(np.arange(start, start + n))
+                    steps = np.minimum(np.arange(n)[:, None] + np.arange(action_horizon), n - 1)  # (n, K)
+                    ahead.append(first + steps)
         self.rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+        self._ahead = np.concatenate(ahead) if ahead else np.zeros((0, action_horizon), dtype=np.int64)
         # one bulk read of the selected rows, kept in memory (fast random access for the DataLoader)
         self._data = {key: store.read(key, self.rows) for key in row_arrays(store.settings)}
         self.index = self._build_index()
@@ -131,6 +146,8 @@ class KeyposeDataset(Dataset):
     def __getitem__(self, i: int) -> dict[str, Any]:
         j = int(self.index[i])
         sample = {key: value[j] for key, value in self._data.items()}
+        if self.action_horizon > 1:
+            sample["action"] = self._data["action"][self._ahead[j], 0]  # (K, 2, 8)
         sample["depth"] = sample["depth"].astype(np.float32)
         if self.augment is not None:
             coin = np.random.default_rng([self.seed, self.epoch, i]).random() < 0.5
@@ -149,6 +166,7 @@ class KeyposeDataset(Dataset):
             "samples_per_epoch": len(self),
             "augment": self.augment,
             "oversample": self.oversample,
+            "action_horizon": self.action_horizon,
         }
 
     def __repr__(self) -> str:
@@ -159,4 +177,58 @@ class KeyposeDataset(Dataset):
         )
 
     def instructions(self) -> dict[str, str]:
+        """The instruction of each task of the store, by task name."""
         return dict(self.store.attrs.get("instructions", {}))
+
+    def instructions_by_task_id(self) -> list[str]:
+        """The instruction of each of the store's tasks, indexed by a row's ``task_id``."""
+        of_task = self.instructions()
+        return [of_task[t] for t in self.store.tasks]
+
+    def normalizer_stats(self) -> dict[str, Any]:
+        """Bounds ``pos_min``, ``pos_max`` (3,) of every position in the rows (actions and proprioception), the
+        statistics a policy's ``fit_normalizer`` takes (torch tensors)."""
+        import torch
+
+        pos = np.concatenate(
+            [self._data["action"][..., :3].reshape(-1, 3), self._data["proprio"][..., :3].reshape(-1, 3)]
+        )
+        return {"pos_min": torch.from_numpy(pos.min(0)), "pos_max": torch.from_numpy(pos.max(0))}
+
+    @classmethod
+    def whole_store(cls, store: DemoStore, tasks: list[str], *, action_horizon: int = 1) -> KeyposeDataset:
+        """Every episode ``store`` holds for ``tasks`` (the smallest per-task pool sets the count per
+        configuration): a validation or diagnostic set."""
+        counts = [min(len(store.episodes(t, c)) for t in tasks) for c in (0, 1)]
+        if min(counts) == 0:
+            raise ValueError(f"{store.path} has no episodes of some task and configuration among {tasks}")
+        return cls(
+            store, composition=f"{counts[0]}_{counts[1]}", tasks=tasks, validate=False, action_horizon=action_horizon
+        )
+
+
+def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """A list of samples -> a batch of tensors with a leading batch axis."""
+    from torch.utils.data import default_collate
+
+    return default_collate(samples)
+
+
+def to_device(batch: Mapping[str, Any], device: Any, instructions: list[str]) -> dict[str, Any]:
+    """A collated batch on ``device``, with each row's instruction (``instructions`` by task id) under
+    ``"instruction"``: what a policy reads."""
+    import torch
+
+    out = {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+    out["instruction"] = [instructions[int(t)] for t in batch["task_id"]]
+    return out
+
+
+def iter_batches(dataset: KeyposeDataset, batch_size: int, device: Any) -> Iterator[dict[str, Any]]:
+    """Every row of ``dataset`` in order, in batches on ``device`` with each row's instruction (validation and
+    offline errors)."""
+    from torch.utils.data import DataLoader
+
+    instructions = dataset.instructions_by_task_id()
+    for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate):
+        yield to_device(batch, device, instructions)

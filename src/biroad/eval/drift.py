@@ -44,7 +44,8 @@ from typing import Any
 
 import numpy as np
 
-from biroad.eval.rollout import predict_keypose
+from biroad.constants import DEFAULT_MAX_STEPS
+from biroad.eval.rollout import predict_chunk, predict_keypose
 
 __all__ = [
     "DriftStep",
@@ -125,13 +126,14 @@ def first_moves(policy: Any, task: str, role_config: str, *, episodes: int = 10)
     """Where ``policy`` sends each arm first in the first ``episodes`` evaluation episodes of ``task`` /
     ``role_config`` (the evaluation's observation, noise and seed), against the expert's first keypose of each
     arm: which arm takes which part. Episodes the expert fails are left out with a warning."""
-    from biroad.sim import constants as C
+    from biroad import constants as C
 
     env, expert_env = _envs(policy, task, role_config, max_steps=1)
     rows: list[FirstMove] = []
     try:
         for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
             obs, _ = env.reset(seed=seed)
+            policy.reset()
             sent = predict_keypose(policy, obs, [obs[C.PROPRIO]] * policy.nhist, expert.instruction, seed, 0)
             target = expert.keyposes[0]
             rows.append(
@@ -200,7 +202,9 @@ def _envs(policy: Any, task: str, role_config: str, max_steps: int) -> tuple[Any
     """The evaluation's environment (its step limit) and one for the expert (the expert's own limit)."""
     from biroad.sim import make
 
-    kw = {"role_config": role_config, "cameras": policy.cameras, "image_size": policy.image_size, "point_cloud": False}
+    spec = policy.data_spec
+    kw = {"role_config": role_config, "cameras": spec.cameras, "image_size": spec.image_size}
+    kw["point_cloud"] = spec.point_cloud
     return make(task, max_steps=max_steps, **kw), make(task, **kw)
 
 
@@ -211,14 +215,14 @@ def expert_handoff(
     *,
     expert_steps: Sequence[int],
     episodes: int = 20,
-    max_steps: int = 25,
+    max_steps: int = DEFAULT_MAX_STEPS,
 ) -> list[Handoff]:
     """Success of ``policy`` on the first ``episodes`` evaluation episodes of ``task`` / ``role_config`` when
     the scripted expert plays each episode's first ``k`` keyposes, for each ``k`` of ``expert_steps``; the
     policy plays on from the state the expert left, with its history, up to ``max_steps`` keyposes in all
     (the evaluation's seeds, flow noise and step limit). ``k = 0`` is the evaluation itself; a ``k`` at or
     past the expert's length replays the whole expert."""
-    from biroad.sim import constants as C
+    from biroad import constants as C
 
     ks = [int(k) for k in expert_steps]
     if not ks or any(k < 0 for k in ks) or len(set(ks)) != len(ks):
@@ -231,6 +235,7 @@ def expert_handoff(
             instruction = expert.instruction
             for k in ks:
                 obs, info = env.reset(seed=seed)
+                policy.reset()
                 history = [obs[C.PROPRIO]] * policy.nhist
                 played = min(k, len(expert.keyposes))
                 for step in range(max_steps):
@@ -272,12 +277,12 @@ def handoff_table(rows: list[Handoff]) -> str:
 
 
 def closed_loop_drift(
-    policy: Any, task: str, role_config: str, *, episodes: int = 5, max_steps: int = 25
+    policy: Any, task: str, role_config: str, *, episodes: int = 5, max_steps: int = DEFAULT_MAX_STEPS
 ) -> list[DriftStep]:
     """Teacher-forced and closed-loop errors of ``policy`` at every step of the first ``episodes``
     evaluation episodes of ``task`` / ``role_config`` (rows stop where the closed loop or the expert ends; an
     episode the expert itself fails has no path to compare with and is left out with a warning)."""
-    from biroad.sim import constants as C
+    from biroad import constants as C
 
     env, expert_env = _envs(policy, task, role_config, max_steps)
     predict = partial(predict_keypose, policy)
@@ -286,10 +291,11 @@ def closed_loop_drift(
         for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
             seen, instruction = [o[C.PROPRIO] for o in expert.observations], expert.instruction
             obs, _ = env.reset(seed=seed)
+            policy.reset()
             history = [obs[C.PROPRIO]] * policy.nhist
             for k, target in enumerate(expert.keyposes):
                 forced = [seen[0]] * policy.nhist + seen[1 : k + 1]  # the expert's history up to step k
-                teacher = predict(expert.observations[k], forced, instruction, seed, k)
+                teacher = predict_chunk(policy, expert.observations[k], forced, instruction, seed, k)[0]
                 closed = predict(obs, history, instruction, seed, k)
                 to_each = np.linalg.norm(closed[None, :, :3] - expert.keyposes[:, :, :3], axis=-1).max(-1) * 100
                 arm_drift = _cm(obs[C.PROPRIO][:, :3] - seen[k][:, :3])  # where the arms are when predicting
@@ -322,7 +328,7 @@ def closed_loop_drift(
 
 def _holds(obs: dict[str, np.ndarray]) -> tuple[bool, bool]:
     """Whether each arm (left, right) holds something: the last two entries of the observation's state."""
-    from biroad.sim import constants as C
+    from biroad import constants as C
 
     left, right = obs[C.STATE][-2:] > 0.5
     return bool(left), bool(right)

@@ -1,6 +1,8 @@
-"""Offline keypose errors of a policy on a demonstration store, per task, configuration and keypose index.
+"""Offline keypose errors of a policy on a demonstration store: the training loop's validation metrics, and
+the errors per task, configuration and keypose index.
 
-The training loop's validation metric averages over every arm and every keypose, which hides where a
+``offline_metrics`` is what validation logs (the loss and the position accuracy within 1 cm, 3DFA's rule for
+the best checkpoint). It averages over every arm and every keypose, which hides where a
 policy goes wrong: an idle arm's keypose and one that follows from the previous pose are easy, the first
 approach of an arm (which has to be read from the scene) is not. ``keypose_errors`` splits the errors by
 the keypose's index in its episode so such a keypose stands out::
@@ -20,7 +22,54 @@ import numpy as np
 
 from biroad.roles import ROLE_CONFIGS
 
-__all__ = ["KeyposeErrors", "keypose_error_table", "keypose_errors"]
+__all__ = ["KeyposeErrors", "action_errors", "keypose_error_table", "keypose_errors", "offline_metrics"]
+
+
+def action_errors(pred: Any, gt: Any) -> tuple[Any, Any, Any]:
+    """Keyposes ``(B, 2, 8)`` against the demonstrated ones: position error (m), rotation error (degrees)
+    and whether the gripper state is right, each ``(B, 2)`` (torch tensors)."""
+    import torch
+
+    pred, gt = pred.float(), gt.float()
+    pos = (pred[..., :3] - gt[..., :3]).norm(dim=-1)
+    dot = (pred[..., 3:7] * gt[..., 3:7]).sum(-1).abs().clamp(max=1.0)
+    return pos, (2 * torch.acos(dot)).rad2deg(), (pred[..., 7] > 0.5) == (gt[..., 7] > 0.5)
+
+
+def offline_metrics(policy: Any, dataset: Any, *, batch_size: int, device: Any, seed: int = 0) -> dict[str, float]:
+    """Loss and next-keypose accuracy of ``policy`` on every row of ``dataset`` (a ``KeyposeDataset``): the
+    position within 1 cm (both arms counted), the mean errors and the gripper states. The draws of the loss and
+    of the prediction come from one generator seeded with ``seed``."""
+    import torch
+
+    from biroad.data import iter_batches
+
+    was_training = policy.training
+    policy.eval()
+    gen = torch.Generator(device=device).manual_seed(seed)
+    losses, hits, pos_err, rot_err, grip_ok, n = [], 0.0, 0.0, 0.0, 0.0, 0
+    try:
+        with torch.no_grad():
+            for b in iter_batches(dataset, batch_size, device):
+                b["generator"] = gen
+                loss, _, pred = policy.loss_and_predict(b, generator=gen)
+                losses.append(float(loss) * len(b["task_id"]))
+                d, rot, grip = action_errors(pred[:, 0], b["action"][:, 0])
+                hits += float((d < 0.01).float().sum())
+                pos_err += float(d.sum())
+                rot_err += float(rot.sum())
+                grip_ok += float(grip.float().sum())
+                n += d.numel()
+    finally:
+        policy.train(was_training)
+    rows = n // 2
+    return {
+        "val/loss": sum(losses) / max(rows, 1),
+        "val/pos_acc_1cm": hits / max(n, 1),
+        "val/pos_err_cm": 100 * pos_err / max(n, 1),
+        "val/rot_err_deg": rot_err / max(n, 1),
+        "val/gripper_acc": grip_ok / max(n, 1),
+    }
 
 
 @dataclass(frozen=True)
@@ -56,16 +105,14 @@ def keypose_errors(
     """
     import torch
 
-    from biroad.data import open_dataset
-    from biroad.train.trainer import action_errors, instructions_by_task_id, ordered_batches, whole_store_dataset
+    from biroad.data import KeyposeDataset, iter_batches, open_dataset
 
     st = store if hasattr(store, "episodes") else open_dataset(store)
     tasks = list(tasks) if tasks is not None else list(st.tasks)
     missing = [t for t in tasks if t not in st.tasks]
     if missing:
         raise ValueError(f"tasks {missing} are not in {st.path} (it holds {list(st.tasks)})")
-    data = whole_store_dataset(st, tasks)
-    instructions = instructions_by_task_id(data)
+    data = KeyposeDataset.whole_store(st, tasks)
     first = next(iter(policy.parameters()), None)
     dev = first.device if first is not None else torch.device("cpu")
     gen = torch.Generator(device=dev).manual_seed(seed)
@@ -74,8 +121,9 @@ def keypose_errors(
     groups: dict[tuple[int, int, int], list[tuple[float, float, bool, bool]]] = defaultdict(list)
     try:
         with torch.no_grad():
-            for b in ordered_batches(data, batch_size, dev, instructions):
-                pos, rot, grip = (x.cpu() for x in action_errors(policy.predict(b, generator=gen), b["action"][:, -1]))
+            for b in iter_batches(data, batch_size, dev):
+                pred = policy.predict(b, generator=gen)[:, 0]  # the next keypose
+                pos, rot, grip = (x.cpu() for x in action_errors(pred, b["action"][:, 0]))
                 grip = grip.all(-1)
                 ok = (pos < 0.02).all(-1) & grip
                 keys = zip(*(b[k].tolist() for k in ("task_id", "role_config", "step")), strict=True)

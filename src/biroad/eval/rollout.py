@@ -11,6 +11,10 @@ of ``biroad.eval.results``) is rebuilt from those records after every run; ``bir
 the policy registers as inference-time only). ``<out>/eval.json`` records the checkpoint, its step, the
 inference settings and the keypose limit, and a resume with other ones is refused: the records of one
 folder always come from one policy.
+
+``EpisodeRunner(policy).run(task, role_config, seed)`` plays one episode of any ``Policy`` (``reset()`` at
+its start, then ``select_action`` per keypose) and returns its record; ``evaluate`` runs one per worker
+process.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import numpy as np
 
 from biroad._io import atomic_write_text
 from biroad._progress import progress_bar
+from biroad.constants import DEFAULT_MAX_STEPS
 from biroad.eval.results import Results
 from biroad.roles import ROLE_CONFIGS
 
@@ -43,7 +48,7 @@ class EvalConfig:
     tasks: tuple[str, ...] | None = None  # default: the tasks the policy was trained on
     episodes: int = 50  # per task and configuration
     workers: int = 1
-    max_steps: int = 25
+    max_steps: int = DEFAULT_MAX_STEPS
     method: str | None = None  # the name in results (default: the training run's)
     composition: str | None = None  # default: the training run's
     train_seed: int | None = None  # default: the training run's seed
@@ -54,20 +59,7 @@ class EvalConfig:
     extra: dict[str, Any] = field(default_factory=dict)  # kept in the results' meta
 
 
-# -- worker side ------------------------------------------------------------------------------------
-
-_WORKER: dict[str, Any] = {}
-
-
-def _init_worker(checkpoint: str, inference: dict[str, Any] | None = None) -> None:
-    import torch
-
-    os.environ["OMP_NUM_THREADS"] = "1"
-    torch.set_num_threads(1)
-    from biroad.train.checkpoint import load_policy
-
-    _WORKER["policy"] = load_policy(checkpoint, inference=inference).eval()
-    _WORKER["envs"] = {}
+# -- one episode ------------------------------------------------------------------------------------
 
 
 def policy_batch(obs: dict[str, np.ndarray], history: list[np.ndarray], instruction: str, nhist: int) -> dict:
@@ -75,7 +67,7 @@ def policy_batch(obs: dict[str, np.ndarray], history: list[np.ndarray], instruct
     (oldest first; the last ``nhist`` are used) and the instruction."""
     import torch
 
-    from biroad.sim import constants as C
+    from biroad import constants as C
 
     batch: dict[str, Any] = {
         k: torch.from_numpy(np.ascontiguousarray(obs[k]))[None] for k in (C.RGB, C.DEPTH, C.INTRINSICS, C.EXTRINSICS)
@@ -85,93 +77,156 @@ def policy_batch(obs: dict[str, np.ndarray], history: list[np.ndarray], instruct
     return batch
 
 
+def _generator(seed: int, step: int) -> Any:
+    import torch
+
+    return torch.Generator().manual_seed(seed * 1000 + step)
+
+
 def predict_keypose(
     policy: Any, obs: dict[str, np.ndarray], history: list[np.ndarray], instruction: str, seed: int, step: int
 ) -> np.ndarray:
-    """The keypose ``(2, 8)`` the evaluation sends at ``step`` of episode ``seed``: the flow's noise comes from
-    the episode's seed and the step, so every diagnostic that rolls an evaluation episode out sees the same."""
-    import torch
+    """The keypose ``(2, 8)`` the evaluation sends at ``step`` of episode ``seed`` (``policy.select_action``: the
+    next of the policy's current chunk). A chunk's noise comes from the episode's seed and the step it is predicted
+    at, so every diagnostic that rolls an evaluation episode out sees the same; call ``policy.reset()`` first."""
+    batch = policy_batch(obs, history, instruction, policy.nhist)
+    return policy.select_action(batch, generator=_generator(seed, step))[0].double().numpy()
 
-    gen = torch.Generator().manual_seed(seed * 1000 + step)
-    return policy.predict(policy_batch(obs, history, instruction, policy.nhist), generator=gen)[0].double().numpy()
+
+def predict_chunk(
+    policy: Any, obs: dict[str, np.ndarray], history: list[np.ndarray], instruction: str, seed: int, step: int
+) -> np.ndarray:
+    """The keyposes ``(K, 2, 8)`` the policy predicts from this observation afresh (``policy.predict``, the noise
+    of ``predict_keypose`` at this step), whatever chunk it is executing."""
+    batch = policy_batch(obs, history, instruction, policy.nhist)
+    return policy.predict(batch, generator=_generator(seed, step))[0].double().numpy()
 
 
-def run_episode(
-    task: str, role_config: str, seed: int, max_steps: int, video: str | None, camera: str
-) -> dict[str, Any]:
-    """Roll the worker's policy out on one episode; returns its record."""
+class EpisodeRunner:
+    """Rolls a policy out on evaluation episodes: ``run(task, role_config, seed)`` plays one episode of at most
+    ``max_steps`` keyposes and returns its record. One simulator per task and configuration, made on first use
+    and kept; ``close()`` frees them."""
 
-    from biroad.sim import constants as C
-    from biroad.sim import make
+    def __init__(self, policy: Any, *, max_steps: int = DEFAULT_MAX_STEPS, video_camera: str = "front") -> None:
+        self.policy, self.max_steps, self.video_camera = policy, max_steps, video_camera
+        self._envs: dict[tuple[str, str], Any] = {}
 
-    policy = _WORKER["policy"]
-    key = (task, role_config)
-    if key not in _WORKER["envs"]:
-        _WORKER["envs"][key] = make(
-            task,
-            role_config=role_config,
-            cameras=policy.cameras,
-            image_size=policy.image_size,
-            max_steps=max_steps,
-            point_cloud=False,
-        )
-    env = _WORKER["envs"][key]
-    start = time.perf_counter()
-    frames: list[np.ndarray] = []
-    renderer = None
-    if video:
+    def env(self, task: str, role_config: str) -> Any:
+        from biroad.sim import make
+
+        key = (task, role_config)
+        if key not in self._envs:
+            spec = self.policy.data_spec
+            self._envs[key] = make(
+                task,
+                role_config=role_config,
+                cameras=spec.cameras,
+                image_size=spec.image_size,
+                max_steps=self.max_steps,
+                point_cloud=spec.point_cloud,
+            )
+        return self._envs[key]
+
+    def run(self, task: str, role_config: str, seed: int, *, video: str | None = None) -> dict[str, Any]:
+        """Play episode ``(task, role_config, seed)``; film it to ``video`` (.mp4) if given."""
+        from biroad import constants as C
+
+        policy, env = self.policy, self.env(task, role_config)
+        start = time.perf_counter()
+        film = _Film(env, self.video_camera) if video else None
+        try:
+            obs, info = env.reset(seed=seed)
+            policy.reset()
+            if film is not None:  # the first frame, also when the first keypose is refused
+                film.grab()
+            history = [obs[C.PROPRIO]] * policy.nhist
+            success, failure, steps = False, None, 0
+            for step in range(self.max_steps):
+                action = predict_keypose(policy, obs, history, env.instruction, seed, step)
+                obs, _, terminated, truncated, info = env.step(action)
+                history.append(obs[C.PROPRIO])
+                steps = step + 1
+                success, failure = info["success"], info["failure_reason"]
+                if terminated or truncated:
+                    break
+        finally:
+            if film is not None:
+                film.close()
+        if film is not None:
+            film.write(video)
+        return {
+            "task": task,
+            "role_config": role_config,
+            "seed": seed,
+            "success": bool(success),
+            "steps": steps,
+            "failure_reason": None if success else failure,
+            "seconds": round(time.perf_counter() - start, 3),
+        }
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+
+class _Film:
+    """Frames of an episode from one camera at 25 fps of simulated time, 256 x 256."""
+
+    def __init__(self, env: Any, camera: str) -> None:
         from biroad.sim.render import Renderer
 
-        renderer = Renderer(env.sim.model, 256, 256)
-        cam_id = env.sim.cell.camera_ids[camera]
-        calls = [0]
+        self.env, self.frames = env, []
+        self.renderer = Renderer(env.sim.model, 256, 256)
+        self.cam_id = env.sim.cell.camera_ids[camera]
+        self.calls = 0
+        env.sim.executor.frame_callback = self._tick
 
-        def grab() -> None:  # called every 20 ms of simulated time: keep every other frame (25 fps)
-            calls[0] += 1
-            if calls[0] % 2 == 0:
-                frames.append(renderer.render(env.sim.cell.data, cam_id)[0].transpose(1, 2, 0))
+    def grab(self) -> None:
+        self.frames.append(self.renderer.render(self.env.sim.cell.data, self.cam_id)[0].transpose(1, 2, 0))
 
-        env.sim.executor.frame_callback = grab
-    try:
-        obs, info = env.reset(seed=seed)
-        if renderer is not None:  # the first frame, also when the first keypose is refused
-            frames.append(renderer.render(env.sim.cell.data, cam_id)[0].transpose(1, 2, 0))
-        history = [obs[C.PROPRIO]] * policy.nhist
-        success, failure, steps = False, None, 0
-        for step in range(max_steps):
-            action = predict_keypose(policy, obs, history, env.instruction, seed, step)
-            obs, _, terminated, truncated, info = env.step(action)
-            history.append(obs[C.PROPRIO])
-            steps = step + 1
-            success, failure = info["success"], info["failure_reason"]
-            if terminated or truncated:
-                break
-    finally:
-        env.sim.executor.frame_callback = None
-        if renderer is not None:
-            renderer.close()
-    if video and frames:
+    def _tick(self) -> None:  # called every 20 ms of simulated time: keep every other frame
+        self.calls += 1
+        if self.calls % 2 == 0:
+            self.grab()
+
+    def close(self) -> None:
+        self.env.sim.executor.frame_callback = None
+        self.renderer.close()
+
+    def write(self, path: str) -> None:
+        if not self.frames:
+            return
         import imageio.v2 as imageio
 
-        Path(video).parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimwrite(video, frames + [frames[-1]] * 10, fps=25, macro_block_size=1)
-    return {
-        "task": task,
-        "role_config": role_config,
-        "seed": seed,
-        "success": bool(success),
-        "steps": steps,
-        "failure_reason": None if success else failure,
-        "seconds": round(time.perf_counter() - start, 3),
-    }
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        imageio.mimwrite(path, self.frames + [self.frames[-1]] * 10, fps=25, macro_block_size=1)
 
 
-class _Inline:
-    def __init__(self, fn, args) -> None:
-        self._fn, self._args = fn, args
+# -- worker processes: a thin wrapper around one runner each ----------------------------------------------
 
-    def result(self):
-        return self._fn(*self._args)
+_runner: EpisodeRunner | None = None  # the worker process's runner
+
+
+def _load_runner(checkpoint: str, inference: dict[str, Any], max_steps: int, camera: str) -> EpisodeRunner:
+    """The policy of ``checkpoint`` on one thread (as every worker), in a runner."""
+    import torch
+
+    from biroad.policies.checkpoint import load_policy
+
+    os.environ["OMP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
+    return EpisodeRunner(load_policy(checkpoint, inference=inference).eval(), max_steps=max_steps, video_camera=camera)
+
+
+def _init_worker(*args: Any) -> None:
+    global _runner
+    _runner = _load_runner(*args)
+
+
+def _run_in_worker(task: str, role_config: str, seed: int, video: str | None) -> dict[str, Any]:
+    assert _runner is not None, "the worker was not initialised"
+    return _runner.run(task, role_config, seed, video=video)
 
 
 # -- main side ------------------------------------------------------------------------------------------
@@ -213,7 +268,7 @@ def _append(path: Path, record: dict[str, Any]) -> None:
 
 
 def _run_info(checkpoint: str) -> dict[str, Any]:
-    from biroad.train.checkpoint import resolve_checkpoint
+    from biroad.policies.checkpoint import resolve_checkpoint
 
     ckpt = resolve_checkpoint(checkpoint)
     meta = json.loads((ckpt / "meta.json").read_text())
@@ -259,8 +314,8 @@ def _claim(out: Path, info: dict[str, Any], cfg: EvalConfig) -> None:
 def evaluate(cfg: EvalConfig) -> Results:
     """Evaluate (or resume evaluating) a checkpoint; returns the results (also in ``out/results.json``)."""
     from biroad.data.seeds import eval_episodes
+    from biroad.policies.checkpoint import load_config
     from biroad.sim import get_task
-    from biroad.train.checkpoint import load_config
 
     info = _run_info(cfg.checkpoint)
     tasks = list(cfg.tasks or info["tasks"] or [])
@@ -286,33 +341,31 @@ def evaluate(cfg: EvalConfig) -> Results:
                 if (task, rc, seed) in done:
                     continue
                 video = str(out / "videos" / f"{task}_{rc}_{seed}.mp4") if i < cfg.videos else None
-                jobs.append((task, rc, seed, cfg.max_steps, video, cfg.video_camera))
+                jobs.append((task, rc, seed, video))
     bar = None
     if cfg.progress and jobs:
         bar = progress_bar(total=len(jobs) + len(done), initial=len(done), desc=f"eval {method}", unit="ep")
-    if jobs:
-        if cfg.workers > 1:
-            with ProcessPoolExecutor(
-                cfg.workers,
-                mp_context=mp.get_context("spawn"),
-                initializer=_init_worker,
-                initargs=(info["checkpoint"], cfg.inference),
-            ) as pool:
-                futures = [pool.submit(run_episode, *job) for job in jobs]
-                for fut in as_completed(futures):
-                    rec = fut.result()
-                    _append(records_path, rec)
-                    records.append(rec)
-                    if bar is not None:
-                        bar.update(1)
-        else:
-            _init_worker(info["checkpoint"], cfg.inference)
-            for job in jobs:
-                rec = run_episode(*job)
-                _append(records_path, rec)
-                records.append(rec)
-                if bar is not None:
-                    bar.update(1)
+    runner_args = (info["checkpoint"], dict(cfg.inference), cfg.max_steps, cfg.video_camera)
+
+    def record(rec: dict[str, Any]) -> None:
+        _append(records_path, rec)
+        records.append(rec)
+        if bar is not None:
+            bar.update(1)
+
+    if jobs and cfg.workers > 1:
+        with ProcessPoolExecutor(
+            cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=runner_args
+        ) as pool:
+            for fut in as_completed([pool.submit(_run_in_worker, *job) for job in jobs]):
+                record(fut.result())
+    elif jobs:
+        runner = _load_runner(*runner_args)
+        try:
+            for task, rc, seed, video in jobs:
+                record(runner.run(task, rc, seed, video=video))
+        finally:
+            runner.close()
     if bar is not None:
         bar.close()
     results = records_to_results(

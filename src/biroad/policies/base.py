@@ -1,25 +1,36 @@
 """The policy contract and the registry.
 
 A policy is an ``nn.Module`` built from a frozen config dataclass (saved with every checkpoint) with
-two methods:
+this contract:
 
 * ``compute_loss(batch) -> (loss, info)`` — the training loss of a batch of keypose rows;
-* ``predict(obs, generator=None) -> (B, 2, 8)`` — the next keypose per arm (left, right):
-  ``[x, y, z, qx, qy, qz, qw, gripper_open]``, world frame.
+* ``predict(obs, generator=None) -> (B, K, 2, 8)`` — the next ``K = action_horizon`` keyposes per arm
+  (left, right): ``[x, y, z, qx, qy, qz, qw, gripper_open]``, world frame;
+* ``select_action(obs, generator=None) -> (B, 2, 8)`` — the keypose to send now: a chunk of ``K`` is
+  predicted when the last one is used up and handed out one keypose per call;
+* ``reset()`` — forget the episode so far (the chunk not yet sent); every rollout calls it at the start
+  of an episode;
+* ``fit_normalizer(stats)`` — set the workspace bounds from the training data before training; they are
+  part of the state dict.
 
-``loss_and_predict(batch, generator=None)`` gives both for one batch (validation needs both); by default it
-calls the two, and a policy whose two share work (encoding the observation) overrides it with the same results.
+``loss_and_predict(batch, generator=None)`` gives the loss and ``predict`` for one batch (validation needs
+both); by default it calls the two, and a policy whose two share work overrides it with the same results.
 
 Batches and observations are dicts of tensors with a leading batch axis, keys as in ``biroad.data``:
 ``rgb`` ``(B, ncam, 3, H, W)`` uint8, ``depth`` ``(B, ncam, H, W)``, ``intrinsics`` ``(B, ncam, 3, 3)``,
 ``extrinsics`` ``(B, ncam, 4, 4)``, ``proprio`` ``(B, nhist, 2, 8)``, ``instruction`` (a list of B
-strings); training batches add ``action`` ``(B, 1, 2, 8)``. Before training, ``fit_normalizer(stats)``
-sets the workspace bounds from the training data; they are part of the state dict.
+strings); training batches add ``action`` ``(B, K, 2, 8)``, the next K keyposes of the row's episode
+(padded with its last keypose).
 
-Register a policy with ``@register_policy(name, config=ConfigClass, presets={...})``; a preset is a
-function ``(**overrides) -> config``. ``inference_fields=(...)`` names the config fields that change only
-how a trained policy predicts (such as a flow's number of steps), which evaluation may set
-(``biroad eval --set``, ``with_inference``); every other field is the trained architecture.
+The registry is the one source of per-policy facts: ``@register_policy(name, config=..., presets=...,
+display_name=..., train_defaults=...)`` records the name used in tables, each preset's config builder
+(``(**overrides) -> config``; presets ``debug``, ``cpu`` and ``paper`` are required), the training defaults
+of each preset, the config fields that change only how a trained policy predicts (``inference_fields``,
+which evaluation may set: ``biroad eval --set``, ``with_inference``) and whether it reads point clouds.
+What a policy needs from the data (``DataSpec``: cameras, image size, history, point cloud, action horizon)
+follows from its config. Every config has the fields ``cameras``, ``image_size``, ``nhist`` and
+``instructions`` (training sets them from the store); ``action_horizon`` where it predicts more than one
+keypose. A config may name its variant for tables with ``label_parts() -> tuple[str, ...]``.
 """
 
 from __future__ import annotations
@@ -33,17 +44,59 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-__all__ = ["Policy", "PolicyEntry", "get_policy", "list_policies", "make_policy", "register_policy", "with_inference"]
+__all__ = [
+    "DataSpec",
+    "Policy",
+    "PolicyEntry",
+    "TrainDefaults",
+    "get_policy",
+    "list_policies",
+    "make_policy",
+    "policy_label",
+    "register_policy",
+    "with_inference",
+]
+
+REQUIRED_PRESETS: tuple[str, ...] = ("debug", "cpu", "paper")
+# config fields every policy has: the trainer sets them from the store it trains on
+DATA_FIELDS: tuple[str, ...] = ("cameras", "image_size", "nhist", "instructions")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainDefaults:
+    """The training settings that go with one preset (``biroad train`` uses them unless given)."""
+
+    lr: float  # peak learning rate (AdamW)
+    batch_size: int  # per process
+    steps: int  # optimiser steps
+    warmup_steps: int = 200  # linear warm-up before the cosine decay
+    ema_decay: float | None = None  # EMA of the weights (e.g. 0.999); None: no EMA
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class DataSpec:
+    """What a policy reads from the data and the simulator."""
+
+    cameras: tuple[str, ...]  # in the store's order
+    image_size: int  # pixels per side
+    nhist: int  # proprioception history (keyposes)
+    action_horizon: int = 1  # K: the next K keyposes are its target and its prediction
+    point_cloud: bool = False  # reads the world-frame point cloud (else it may compute one from depth)
 
 
 class Policy(nn.Module, ABC):
     """Base class of every policy; see the module docstring."""
 
     name: ClassVar[str] = ""
+    point_cloud: ClassVar[bool] = False  # reads the world-frame point cloud (set by ``register_policy``)
 
     def __init__(self, config: Any) -> None:
         super().__init__()
         self.config = config
+        self._chunk: list[torch.Tensor] = []  # keyposes (B, 2, 8) predicted and not yet sent
 
     @abstractmethod
     def compute_loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float]]: ...
@@ -53,20 +106,33 @@ class Policy(nn.Module, ABC):
         return self.compute_loss(batch)
 
     @abstractmethod
-    def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor: ...
+    def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
+        """The next ``action_horizon`` keyposes ``(B, K, 2, 8)``."""
 
     @torch.no_grad()
     def loss_and_predict(
         self, batch: Mapping[str, Any], generator: torch.Generator | None = None
     ) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
         """``compute_loss(batch)`` then ``predict(batch, generator)`` without gradients (validation): the loss, its
-        info and the predicted keyposes. An override returns the same, drawing from ``batch["generator"]`` and then
-        from ``generator``."""
+        info and the predicted keyposes ``(B, K, 2, 8)``. An override returns the same, drawing from
+        ``batch["generator"]`` and then from ``generator``."""
         loss, info = self.compute_loss(batch)
         return loss, info, self.predict(batch, generator=generator)
 
     @abstractmethod
     def fit_normalizer(self, stats: Mapping[str, torch.Tensor]) -> None: ...
+
+    def reset(self) -> None:
+        """Start a new episode: drop the keyposes of the last chunk not yet sent."""
+        self._chunk = []
+
+    @torch.no_grad()
+    def select_action(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
+        """The keypose ``(B, 2, 8)`` to send now: the next of the current chunk, predicting one (``predict``,
+        drawing from ``generator``) when it is used up."""
+        if not self._chunk:
+            self._chunk = list(self.predict(obs, generator=generator).unbind(1))  # K x (B, 2, 8)
+        return self._chunk.pop(0)
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -80,36 +146,105 @@ class Policy(nn.Module, ABC):
     def nhist(self) -> int:
         return int(self.config.nhist)
 
+    @property
+    def action_horizon(self) -> int:
+        return int(getattr(self.config, "action_horizon", 1))
+
+    @property
+    def data_spec(self) -> DataSpec:
+        """What this policy reads from the data and the simulator."""
+        return self.data_spec_of(self.config)
+
+    @classmethod
+    def data_spec_of(cls, config: Any) -> DataSpec:
+        """What a policy of this class built from ``config`` reads from the data and the simulator."""
+        return DataSpec(
+            cameras=tuple(config.cameras),
+            image_size=int(config.image_size),
+            nhist=int(config.nhist),
+            action_horizon=int(getattr(config, "action_horizon", 1)),
+            point_cloud=cls.point_cloud,
+        )
+
 
 @dataclasses.dataclass(frozen=True)
 class PolicyEntry:
+    """A registered policy: its class, config class, presets and the facts the rest of biroad needs."""
+
     name: str
     policy: type[Policy]
     config: type
     presets: Mapping[str, Callable[..., Any]]
+    display_name: str  # the method's name in tables ("3DFA")
+    train_defaults: Mapping[str, TrainDefaults]  # per preset
     inference_fields: tuple[str, ...] = ()
+
+    def make_config(self, preset: str = "cpu", **overrides: Any) -> Any:
+        """The config of ``preset`` with field overrides (no model is built)."""
+        if preset not in self.presets:
+            raise KeyError(f"policy {self.name!r} has no preset {preset!r}; presets: {', '.join(self.presets)}")
+        return self.presets[preset](**overrides)
+
+    def training_defaults(self, preset: str) -> TrainDefaults:
+        if preset not in self.train_defaults:
+            raise KeyError(f"policy {self.name!r} has no preset {preset!r}; presets: {', '.join(self.train_defaults)}")
+        return self.train_defaults[preset]
+
+    def data_spec(self, config: Any) -> DataSpec:
+        return self.policy.data_spec_of(config)
+
+    def label(self, config: Any) -> str:
+        """The method's name in tables: the display name and the config's variant ("3DFA + BiRoAD (late)")."""
+        parts = config.label_parts() if hasattr(config, "label_parts") else ()
+        return " + ".join([self.display_name, *parts])
 
 
 _REGISTRY: dict[str, PolicyEntry] = {}
 
 
 def register_policy(
-    name: str, *, config: type, presets: Mapping[str, Callable[..., Any]], inference_fields: tuple[str, ...] = ()
+    name: str,
+    *,
+    config: type,
+    presets: Mapping[str, Callable[..., Any]],
+    train_defaults: Mapping[str, TrainDefaults],
+    display_name: str | None = None,
+    inference_fields: tuple[str, ...] = (),
+    point_cloud: bool = False,
 ):
-    """Class decorator registering a policy, its config class and its presets."""
+    """Class decorator registering a policy with its config class, presets and facts (module docstring)."""
 
     def deco(cls: type[Policy]) -> type[Policy]:
         if name in _REGISTRY:
             raise ValueError(f"a policy named {name!r} is registered already")
-        for required in ("debug", "cpu", "paper"):
-            if required not in presets:
-                raise ValueError(f"policy {name!r} must offer the presets debug, cpu and paper")
+        for table, what in ((presets, "presets"), (train_defaults, "train_defaults")):
+            missing = [p for p in REQUIRED_PRESETS if p not in table]
+            if missing:
+                raise ValueError(
+                    f"policy {name!r} must give {what} for {', '.join(REQUIRED_PRESETS)}; missing {missing}"
+                )
+        if not dataclasses.is_dataclass(config):
+            raise TypeError(f"the config of policy {name!r} must be a dataclass, got {config!r}")
         fields = {f.name for f in dataclasses.fields(config)}
+        lacking = [f for f in DATA_FIELDS if f not in fields]
+        if lacking:
+            raise ValueError(f"{config.__name__} of policy {name!r} needs the fields {lacking} (the trainer sets them)")
         unknown = sorted(set(inference_fields) - fields)
         if unknown:
             raise ValueError(f"inference_fields {unknown} of policy {name!r} are not fields of {config.__name__}")
-        cls.name = name
-        _REGISTRY[name] = PolicyEntry(name, cls, config, dict(presets), tuple(inference_fields))
+        bad = [p for p, d in train_defaults.items() if not isinstance(d, TrainDefaults)]
+        if bad:
+            raise TypeError(f"train_defaults of policy {name!r} must be TrainDefaults; presets {bad} are not")
+        cls.name, cls.point_cloud = name, point_cloud
+        _REGISTRY[name] = PolicyEntry(
+            name=name,
+            policy=cls,
+            config=config,
+            presets=dict(presets),
+            display_name=display_name or name,
+            train_defaults=dict(train_defaults),
+            inference_fields=tuple(inference_fields),
+        )
         return cls
 
     return deco
@@ -133,12 +268,20 @@ def get_policy(name: str) -> PolicyEntry:
     return _REGISTRY[name]
 
 
+def list_presets() -> list[str]:
+    """Every preset name any registered policy offers (``debug``, ``cpu``, ``paper`` at least)."""
+    return list(dict.fromkeys(p for n in list_policies() for p in get_policy(n).presets))
+
+
 def make_policy(name: str, preset: str = "cpu", **overrides: Any) -> Policy:
     """Build policy ``name`` from one of its presets, with field overrides."""
     entry = get_policy(name)
-    if preset not in entry.presets:
-        raise KeyError(f"policy {name!r} has no preset {preset!r}; presets: {', '.join(entry.presets)}")
-    return entry.policy(entry.presets[preset](**overrides))
+    return entry.policy(entry.make_config(preset, **overrides))
+
+
+def policy_label(name: str, config: Any) -> str:
+    """The name of policy ``name`` with ``config`` in tables (``PolicyEntry.label``)."""
+    return get_policy(name).label(config)
 
 
 def inference_config(name: str, config: Any, settings: Mapping[str, Any] | None) -> Any:

@@ -1,14 +1,6 @@
 """Training: the trainer, checkpoints, distributed set-up."""
 
-from biroad.train.checkpoint import CheckpointError, load_policy, resolve_checkpoint
-from biroad.train.trainer import TrainConfig, method_label, offline_metrics, train
+from biroad.policies.checkpoint import CheckpointError, load_policy, resolve_checkpoint
+from biroad.train.trainer import TrainConfig, Trainer, method_label, train
 
-__all__ = [
-    "CheckpointError",
-    "TrainConfig",
-    "load_policy",
-    "method_label",
-    "offline_metrics",
-    "resolve_checkpoint",
-    "train",
-]
+__all__ = ["CheckpointError", "TrainConfig", "Trainer", "load_policy", "method_label", "resolve_checkpoint", "train"]

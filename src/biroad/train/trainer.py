@@ -5,8 +5,11 @@ then cosine decay, gradient clipping, optional EMA, bf16 autocast on GPUs. The d
 permutation per epoch, sharded by rank; with the optimiser, scheduler and RNG states it is saved in
 every checkpoint, so ``resume`` continues exactly where the run stopped (two steps + resume + one step
 equals three steps straight; tested). Validation every ``val_every`` steps: the offline loss and the
-position accuracy within 1 cm (3DFA's rule for the best checkpoint). TensorBoard scalars in
-``<out>/tb``, the same as JSON lines in ``<out>/metrics.jsonl``.
+position accuracy within 1 cm (``biroad.eval.offline.offline_metrics``; 3DFA's rule for the best
+checkpoint). TensorBoard scalars in ``<out>/tb``, the same as JSON lines in ``<out>/metrics.jsonl``.
+
+``train(cfg)`` runs a ``Trainer``: set-up (data, policy, optimiser), start or resume, then ``step`` per
+batch with ``validate`` and ``checkpoint`` at their intervals.
 """
 
 from __future__ import annotations
@@ -28,19 +31,15 @@ import torch
 from torch import nn
 
 from biroad._progress import progress_bar
-from biroad.data import KeyposeDataset, open_dataset
+from biroad.data import KeyposeDataset, collate, open_dataset, to_device
 from biroad.data.store import StoreSettings
-from biroad.policies.base import Policy, config_to_dict, get_policy
-from biroad.train.checkpoint import (
-    CheckpointError,
-    load_train_state,
-    load_weights,
-    resolve_checkpoint,
-    save_checkpoint,
-    set_pointer,
-)
+from biroad.eval.offline import offline_metrics
+from biroad.nn.weights import load_weights
+from biroad.policies.base import Policy, config_to_dict, get_policy, policy_label
+from biroad.policies.checkpoint import EMA_WEIGHTS, WEIGHTS
+from biroad.train.checkpoint import load_train_state, resolve_checkpoint, save_checkpoint, set_pointer
 
-__all__ = ["TrainConfig", "method_label", "offline_metrics", "train"]
+__all__ = ["EpochBatchSampler", "TrainConfig", "Trainer", "method_label", "train"]
 
 # fields that may change between a run and its resumption (they do not change the training itself)
 _RESUMABLE_CHANGES = ("steps", "val_every", "ckpt_every", "log_every", "num_workers", "device", "progress")
@@ -48,7 +47,8 @@ _RESUMABLE_CHANGES = ("steps", "val_every", "ckpt_every", "log_every", "num_work
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """A training run. Unset (None) hyperparameters take the preset's defaults."""
+    """A training run. Unset (None) hyperparameters take the preset's defaults (``TrainDefaults`` of the
+    policy's registration)."""
 
     data: str  # the training store (<collect out>/train.zarr)
     out: str  # the run folder (refused if it holds a run, unless resuming)
@@ -67,9 +67,9 @@ class TrainConfig:
     weight_decay: float = 0.05
     betas: tuple[float, float] = (0.9, 0.95)
     grad_clip: float = 1.0
-    warmup_steps: int = 200
+    warmup_steps: int | None = None
     min_lr_ratio: float = 0.1  # cosine decay to lr * min_lr_ratio
-    ema_decay: float | None = None  # e.g. 0.999
+    ema_decay: float | None = None  # e.g. 0.999; None: the preset's default; 0: no EMA
     val_every: int = 500
     ckpt_every: int = 1000
     log_every: int = 25
@@ -81,17 +81,17 @@ class TrainConfig:
     progress: bool = True
 
     def resolved(self) -> TrainConfig:
-        """Fill the preset's defaults for steps, batch size and learning rate."""
-        from biroad.policies.flow_actor import TRAIN_DEFAULTS
-
-        defaults = TRAIN_DEFAULTS.get(self.preset, TRAIN_DEFAULTS["cpu"])
-        steps = self.steps if self.steps is not None else defaults["steps"]
+        """Fill the preset's defaults for steps, batch size, learning rate, warm-up and EMA."""
+        defaults = get_policy(self.policy).training_defaults(self.preset)
+        steps = self.steps if self.steps is not None else defaults.steps
         return dataclasses.replace(
             self,
             steps=steps,
             schedule_steps=self.schedule_steps if self.schedule_steps is not None else steps,
-            batch_size=self.batch_size if self.batch_size is not None else defaults["batch_size"],
-            lr=self.lr if self.lr is not None else defaults["lr"],
+            batch_size=self.batch_size if self.batch_size is not None else defaults.batch_size,
+            lr=self.lr if self.lr is not None else defaults.lr,
+            warmup_steps=self.warmup_steps if self.warmup_steps is not None else defaults.warmup_steps,
+            ema_decay=self.ema_decay if self.ema_decay is not None else defaults.ema_decay,
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -102,27 +102,11 @@ class TrainConfig:
 
 
 def method_label(policy: str, config: Any, train: TrainConfig) -> str:
-    """The paper's name of a method: "3DFA", "3DFA + BiRoAD", "3DFA + BiRoAD (late)", ..."""
+    """The paper's name of a method: "3DFA", "3DFA + BiRoAD", "3DFA + BiRoAD (late)", "... + arm-swap
+    augmentation": the policy's name in tables (its registration and config), then the data options."""
     if train.method:
         return train.method
-    base = {"flow_actor": "3DFA"}.get(policy, policy)
-    parts = [base]
-    variant = getattr(config, "biroad", None)
-    if variant:
-        name = "BiRoAD" if variant == "biroad" else "Param.-matched MLP"
-        details = [
-            d
-            for d in (
-                getattr(config, "biroad_placement", "full")
-                if getattr(config, "biroad_placement", "full") != "full"
-                else "",
-                "direct" if getattr(config, "biroad_mode", "residual") == "direct" else "",
-                "per stage" if not getattr(config, "biroad_shared", True) else "",
-                "release bias" if getattr(config, "biroad_antisym_bias", False) else "",
-            )
-            if d
-        ]
-        parts.append(name + (f" ({', '.join(details)})" if details else (" (full)" if variant == "paired_mlp" else "")))
+    parts = [policy_label(policy, config)]
     if train.augment == "arm_swap":
         parts.append("arm-swap augmentation")
     elif train.augment == "mirror":
@@ -132,19 +116,20 @@ def method_label(policy: str, config: Any, train: TrainConfig) -> str:
     return " + ".join(parts)
 
 
-# -- data ------------------------------------------------------------------------------------------
-
-
 class EpochBatchSampler(torch.utils.data.Sampler):
-    """Batches of a seeded permutation of epoch ``epoch``, this rank's shard, from batch ``start``."""
+    """Batches of a seeded permutation of the current epoch, this rank's shard, from batch ``start``
+    (``set_epoch``); one sampler serves a run's every epoch."""
 
-    def __init__(self, n: int, batch_size: int, *, seed: int, epoch: int, rank: int, world: int, start: int = 0):
-        self.n, self.batch_size, self.seed, self.epoch = n, batch_size, seed, epoch
-        self.rank, self.world, self.start = rank, world, start
-        per_rank = n // world
-        self.num_batches = per_rank // batch_size
+    def __init__(self, n: int, batch_size: int, *, seed: int, rank: int, world: int, epoch: int = 0, start: int = 0):
+        self.n, self.batch_size, self.seed = n, batch_size, seed
+        self.rank, self.world = rank, world
+        self.num_batches = (n // world) // batch_size
         if self.num_batches == 0:
             raise ValueError(f"{n} training rows cannot fill one batch of {batch_size} on {world} process(es)")
+        self.set_epoch(epoch, start)
+
+    def set_epoch(self, epoch: int, start: int = 0) -> None:
+        self.epoch, self.start = epoch, start
 
     def __iter__(self) -> Iterator[list[int]]:
         perm = np.random.default_rng([self.seed, self.epoch]).permutation(self.n)
@@ -154,99 +139,6 @@ class EpochBatchSampler(torch.utils.data.Sampler):
 
     def __len__(self) -> int:
         return self.num_batches - self.start
-
-
-def _collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
-    return torch.utils.data.default_collate(samples)
-
-
-def _to_device(batch: Mapping[str, Any], device: torch.device, instructions: list[str]) -> dict[str, Any]:
-    out = {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
-    out["instruction"] = [instructions[int(t)] for t in batch["task_id"]]
-    return out
-
-
-def ordered_batches(
-    dataset: KeyposeDataset, batch_size: int, device: torch.device, instructions: list[str]
-) -> Iterator[dict[str, Any]]:
-    """Every row of ``dataset`` in order, in batches on ``device`` with each row's instruction (validation and
-    offline errors)."""
-    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=_collate)
-    for batch in loader:
-        yield _to_device(batch, device, instructions)
-
-
-def normalizer_stats(dataset: KeyposeDataset) -> dict[str, torch.Tensor]:
-    """Bounds of every position in the training rows (actions and proprioception)."""
-    pos = np.concatenate(
-        [dataset._data["action"][..., :3].reshape(-1, 3), dataset._data["proprio"][..., :3].reshape(-1, 3)]
-    )
-    return {"pos_min": torch.from_numpy(pos.min(0)), "pos_max": torch.from_numpy(pos.max(0))}
-
-
-# -- validation ------------------------------------------------------------------------------------
-
-
-def whole_store_dataset(store: Any, tasks: list[str]) -> KeyposeDataset:
-    """Every episode ``store`` holds for ``tasks`` (the smallest per-task pool sets the count per configuration)."""
-    counts = [min(len(store.episodes(t, c)) for t in tasks) for c in (0, 1)]
-    if min(counts) == 0:
-        raise ValueError(f"{store.path} has no episodes of some task and configuration among {tasks}")
-    return KeyposeDataset(store, composition=f"{counts[0]}_{counts[1]}", tasks=tasks, validate=False)
-
-
-def instructions_by_task_id(dataset: KeyposeDataset) -> list[str]:
-    """The instruction of each of the store's tasks, indexed by ``task_id``."""
-    of_task = dataset.instructions()
-    return [of_task[t] for t in dataset.store.tasks]
-
-
-def action_errors(pred: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Keyposes ``(B, 2, 8)`` against the demonstrated ones: position error (m), rotation error (degrees)
-    and whether the gripper state is right, each ``(B, 2)``."""
-    pred, gt = pred.float(), gt.float()
-    pos = (pred[..., :3] - gt[..., :3]).norm(dim=-1)
-    dot = (pred[..., 3:7] * gt[..., 3:7]).sum(-1).abs().clamp(max=1.0)
-    return pos, (2 * torch.acos(dot)).rad2deg(), (pred[..., 7] > 0.5) == (gt[..., 7] > 0.5)
-
-
-@torch.no_grad()
-def offline_metrics(
-    policy: Policy,
-    dataset: KeyposeDataset,
-    *,
-    batch_size: int,
-    device: torch.device,
-    instructions: list[str],
-    seed: int = 0,
-) -> dict[str, float]:
-    """Loss and keypose accuracy on a dataset: position within 1 cm (both arms counted), errors."""
-    was_training = policy.training
-    policy.eval()
-    gen = torch.Generator(device=device).manual_seed(seed)
-    losses, hits, pos_err, rot_err, grip_ok, n = [], 0.0, 0.0, 0.0, 0.0, 0
-    for b in ordered_batches(dataset, batch_size, device, instructions):
-        b["generator"] = gen
-        loss, _, pred = policy.loss_and_predict(b, generator=gen)
-        losses.append(float(loss) * len(b["task_id"]))
-        d, rot, grip = action_errors(pred, b["action"][:, -1])
-        hits += float((d < 0.01).float().sum())
-        pos_err += float(d.sum())
-        rot_err += float(rot.sum())
-        grip_ok += float(grip.float().sum())
-        n += d.numel()
-    policy.train(was_training)
-    rows = n // 2
-    return {
-        "val/loss": sum(losses) / max(rows, 1),
-        "val/pos_acc_1cm": hits / max(n, 1),
-        "val/pos_err_cm": 100 * pos_err / max(n, 1),
-        "val/rot_err_deg": rot_err / max(n, 1),
-        "val/gripper_acc": grip_ok / max(n, 1),
-    }
-
-
-# -- the loop --------------------------------------------------------------------------------------
 
 
 def _dist() -> tuple[int, int, int]:
@@ -291,266 +183,286 @@ def _check_resumable(saved: Mapping[str, Any], cfg: TrainConfig) -> None:
         raise ValueError(f"cannot resume {cfg.out} with other settings: {'; '.join(diff)}")
 
 
-def build_policy(cfg: TrainConfig, dataset: KeyposeDataset) -> Policy:
-    entry = get_policy(cfg.policy)
-    if cfg.preset not in entry.presets:
-        raise KeyError(f"policy {cfg.policy!r} has no preset {cfg.preset!r}; presets: {', '.join(entry.presets)}")
-    store = dataset.store
-    overrides = {
-        "cameras": tuple(store.settings.cameras),
-        "image_size": store.settings.image_size,
-        "nhist": store.settings.nhist,
-        "instructions": tuple(sorted(set(dataset.instructions().values()))),
-        **cfg.policy_overrides,
-    }
-    return entry.policy(entry.presets[cfg.preset](**overrides))
-
-
-def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
-    """Train (or resume) the run ``cfg.out``; returns the run folder."""
-    cfg = cfg.resolved()
-    rank, world, local_rank = _dist()
-    if world > 1 and not torch.distributed.is_initialized():
-        backend = "nccl" if torch.cuda.is_available() and cfg.device != "cpu" else "gloo"
-        torch.distributed.init_process_group(backend)
-    device = _device(cfg, local_rank)
-    run_dir = Path(cfg.out)
-    has_run = (run_dir / "last.json").is_file() or (run_dir / "config.json").is_file()
-    if has_run and not resume:
-        raise FileExistsError(f"{run_dir} holds a training run; pass --resume to continue it, or choose another --out")
-    if resume and not has_run:
-        raise FileNotFoundError(f"nothing to resume in {run_dir} (no last.json)")
-
-    store = open_dataset(cfg.data, check_values=rank == 0)
-    tasks = list(cfg.tasks) if cfg.tasks is not None else list(store.tasks)
-    dataset = KeyposeDataset(
-        store,
-        composition=cfg.composition,
-        tasks=tasks,
-        augment=cfg.augment,
-        oversample=cfg.oversample,
-        seed=cfg.seed,
-        validate=False,
-    )
-    instructions = instructions_by_task_id(dataset)
-    val_set = None
-    if cfg.val is not None:
-        vstore = open_dataset(cfg.val, check_values=rank == 0)
-        if tuple(vstore.tasks) != tuple(store.tasks):
-            raise ValueError(f"the validation store holds tasks {vstore.tasks}, the training store {store.tasks}")
-        diff = vstore.settings.differences(store.settings, ("split", *StoreSettings.RECOVERY), "the training store has")
-        if diff:
-            raise ValueError(
-                f"the validation store {cfg.val} was collected otherwise than the training store {cfg.data} "
-                f"({'; '.join(diff)}); collect both with the same settings and code"
-            )
-        val_set = whole_store_dataset(vstore, tasks)
-
-    torch.manual_seed(cfg.seed + rank)
-    policy = build_policy(cfg, dataset).to(device)
-    method = method_label(cfg.policy, policy.config, cfg)
-    opt = torch.optim.AdamW(_param_groups(policy, cfg.weight_decay), lr=cfg.lr, betas=tuple(cfg.betas))
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, _schedule(cfg))
-    ema = copy.deepcopy(policy).eval() if cfg.ema_decay else None
-    gen = torch.Generator(device=device).manual_seed(cfg.seed * 1000 + rank)
-    step, epoch, batch_in_epoch, best = 0, 0, 0, -1.0
-
-    if resume:
-        last = resolve_checkpoint(run_dir / "last.json")
-        meta = json.loads((last / "meta.json").read_text())
-        _check_resumable(meta["train_config"], cfg)
-        load_weights(policy, last / "model.safetensors", map_location=device)
-        if ema is not None:
-            load_weights(ema, last / "ema.safetensors", map_location=device)
-        state = load_train_state(last)
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        step, epoch, batch_in_epoch, best = state["step"], state["epoch"], state["batch_in_epoch"], state["best"]
-        torch.set_rng_state(state["torch_rng"][rank] if state["torch_rng"].dim() > 1 else state["torch_rng"])
-        gen.set_state(state["generator"][rank] if state["generator"].dim() > 1 else state["generator"])
-        if step >= cfg.steps:
-            if rank == 0:
-                print(f"{run_dir}: already trained for {step} steps (asked for {cfg.steps}); nothing to do")
-            return run_dir
-    else:
-        policy.fit_normalizer(normalizer_stats(dataset))
-        if ema is not None:
-            ema.load_state_dict(policy.state_dict())
-        if rank == 0:
-            run_dir.mkdir(parents=True, exist_ok=True)
-            (run_dir / "config.json").write_text(
-                json.dumps(
-                    {
-                        "train": cfg.to_json(),
-                        "policy": cfg.policy,
-                        "policy_config": config_to_dict(policy.config),
-                        "method": method,
-                        "dataset": dataset.summary(),
-                    },
-                    indent=1,
-                    default=str,
-                )
-            )
-
-    model: nn.Module = policy
-    if world > 1:
-        model = torch.nn.parallel.DistributedDataParallel(
-            policy, device_ids=[local_rank] if device.type == "cuda" else None
-        )
-    use_bf16 = cfg.bf16 if cfg.bf16 is not None else device.type == "cuda"
-    writer = None
-    bar = None
-    if rank == 0:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(run_dir / "tb"), purge_step=step if resume else None)
-        if cfg.progress:
-            bar = progress_bar(total=cfg.steps, initial=step, desc=f"train {method}", unit="it")
-    metrics_file = run_dir / "metrics.jsonl"
-    t_start = time.perf_counter()
-
-    def log(values: dict[str, float]) -> None:
-        if rank != 0:
-            return
-        for k, v in values.items():
-            writer.add_scalar(k, v, step)
-        with open(metrics_file, "a") as f:
-            f.write(json.dumps({"step": step, "seconds": round(time.perf_counter() - t_start, 2), **values}) + "\n")
-
-    def checkpoint(extra: dict[str, float]) -> Path | None:
-        nonlocal best
-        torch_rng = torch.get_rng_state()
-        gen_state = gen.get_state()
-        if world > 1:  # every rank's RNG states, so a resumed DDP run is exact too
-            torch_rng = _gather(torch_rng, world)
-            gen_state = _gather(gen_state, world)
-        if rank != 0:
-            return None
-        state = {
-            "optimizer": opt.state_dict(),
-            "scheduler": sched.state_dict(),
-            "step": step,
-            "epoch": epoch,
-            "batch_in_epoch": batch_in_epoch,
-            "best": best,
-            "torch_rng": torch_rng,
-            "generator": gen_state,
-        }
-        path = save_checkpoint(
-            run_dir,
-            step,
-            policy,
-            ema=ema,
-            train_state=state,
-            meta={"metrics": extra, "train_config": cfg.to_json(), "method": method},
-        )
-        set_pointer(run_dir, "last", path, step=step)
-        score = extra.get("val/pos_acc_1cm")
-        if score is None and cfg.val is None:
-            set_pointer(run_dir, "best", path, step=step, rule="last (no validation set)")
-        elif score is not None and score >= best:
-            best = score
-            set_pointer(run_dir, "best", path, step=step, **{"val/pos_acc_1cm": score})
-        return path
-
-    policy.train()
-    dataset.set_epoch(epoch)
-    sampler = EpochBatchSampler(
-        len(dataset), cfg.batch_size, seed=cfg.seed, epoch=epoch, rank=rank, world=world, start=batch_in_epoch
-    )
-    loader = iter(
-        torch.utils.data.DataLoader(dataset, batch_sampler=sampler, num_workers=cfg.num_workers, collate_fn=_collate)
-    )
-    running: dict[str, float] = {}
-    try:
-        while step < cfg.steps:
-            try:
-                batch = next(loader)
-            except StopIteration:
-                epoch, batch_in_epoch = epoch + 1, 0
-                dataset.set_epoch(epoch)
-                sampler = EpochBatchSampler(
-                    len(dataset), cfg.batch_size, seed=cfg.seed, epoch=epoch, rank=rank, world=world
-                )
-                loader = iter(
-                    torch.utils.data.DataLoader(
-                        dataset, batch_sampler=sampler, num_workers=cfg.num_workers, collate_fn=_collate
-                    )
-                )
-                continue
-            b = _to_device(batch, device, instructions)
-            b["generator"] = gen
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
-                loss, info = model(b)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
-            opt.step()
-            sched.step()
-            if ema is not None:
-                with torch.no_grad():
-                    for pe, p in zip(ema.parameters(), policy.parameters(), strict=True):
-                        pe.lerp_(p, 1.0 - cfg.ema_decay)
-                    for be, bp in zip(ema.buffers(), policy.buffers(), strict=True):
-                        be.copy_(bp)
-            step += 1
-            batch_in_epoch += 1
-            for k, v in {"loss": loss.item(), "grad_norm": grad_norm.item(), **info}.items():
-                running[k] = running.get(k, 0.0) + v
-            if step % cfg.log_every == 0 or step == cfg.steps:
-                n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
-                means = {f"train/{k}": v / n for k, v in running.items()}
-                means["train/lr"] = sched.get_last_lr()[0]
-                log(means)
-                running = {}
-                if bar is not None:
-                    bar.set_postfix(loss=f"{means['train/loss']:.3f}", refresh=False)
-            extra: dict[str, float] = {}
-            if val_set is not None and (step % cfg.val_every == 0 or step == cfg.steps) and rank == 0:
-                extra = offline_metrics(
-                    ema or policy,
-                    val_set,
-                    batch_size=cfg.batch_size,
-                    device=device,
-                    instructions=instructions,
-                    seed=cfg.seed,
-                )
-                log(extra)
-            if step % cfg.ckpt_every == 0 or step == cfg.steps or (val_set is not None and step % cfg.val_every == 0):
-                if world > 1:
-                    torch.distributed.barrier()
-                checkpoint(extra)
-            if bar is not None:
-                bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
-        if writer is not None:
-            writer.close()
-    if world > 1:
-        torch.distributed.barrier()
-        # Free the DDP wrapper while the process group is still registered. Its reducer holds the group: were it
-        # freed after destroy_process_group (when this function returns), the group's destructor would run under
-        # the GIL and wait for gloo's worker thread, which may need the GIL to release the last collective's
-        # tensors, a deadlock at exit (seen once in 56 torchrun runs). The collection frees what a cycle holds.
-        del model
-        gc.collect()
-        torch.distributed.destroy_process_group()
-    return run_dir
-
-
 def _gather(t: torch.Tensor, world: int) -> torch.Tensor:
     out = [torch.empty_like(t) for _ in range(world)]
     torch.distributed.all_gather_object(out, t)
     return torch.stack(out)
 
 
-__all__ += [
-    "CheckpointError",
-    "EpochBatchSampler",
-    "action_errors",
-    "build_policy",
-    "instructions_by_task_id",
-    "normalizer_stats",
-    "whole_store_dataset",
-]
+class Trainer:
+    """One training run (``train`` is the usual way in): ``Trainer(cfg, resume=...)`` sets up the data, the
+    policy and the optimiser and starts or resumes the run; ``fit()`` trains to ``cfg.steps``."""
+
+    def __init__(self, cfg: TrainConfig, *, resume: bool = False) -> None:
+        self.cfg = cfg = cfg.resolved()
+        self.rank, self.world, self.local_rank = _dist()
+        if self.world > 1 and not torch.distributed.is_initialized():
+            backend = "nccl" if torch.cuda.is_available() and cfg.device != "cpu" else "gloo"
+            torch.distributed.init_process_group(backend)
+        self.device = _device(cfg, self.local_rank)
+        self.run_dir = Path(cfg.out)
+        has_run = (self.run_dir / "last.json").is_file() or (self.run_dir / "config.json").is_file()
+        if has_run and not resume:
+            raise FileExistsError(
+                f"{self.run_dir} holds a training run; pass --resume to continue it, or choose another --out"
+            )
+        if resume and not has_run:
+            raise FileNotFoundError(f"nothing to resume in {self.run_dir} (no last.json)")
+        self._set_up_data()
+        self._set_up_model()
+        self.step, self.epoch, self.batch_in_epoch, self.best = 0, 0, 0, -1.0
+        if resume:
+            self._resume()
+        else:
+            self._start()
+
+    # -- set-up --------------------------------------------------------------------------------------
+
+    def _set_up_data(self) -> None:
+        cfg = self.cfg
+        store = open_dataset(cfg.data, check_values=self.rank == 0)
+        self.tasks = list(cfg.tasks) if cfg.tasks is not None else list(store.tasks)
+        instructions = tuple(sorted(set(store.attrs.get("instructions", {}).values())))
+        # the policy's config first: it says what the data must serve (its action horizon)
+        self.entry = get_policy(cfg.policy)
+        self.policy_config = self.entry.make_config(
+            cfg.preset,
+            cameras=tuple(store.settings.cameras),
+            image_size=store.settings.image_size,
+            nhist=store.settings.nhist,
+            instructions=instructions,
+            **cfg.policy_overrides,
+        )
+        horizon = self.entry.data_spec(self.policy_config).action_horizon
+        self.dataset = KeyposeDataset(
+            store,
+            composition=cfg.composition,
+            tasks=self.tasks,
+            augment=cfg.augment,
+            oversample=cfg.oversample,
+            seed=cfg.seed,
+            validate=False,
+            action_horizon=horizon,
+        )
+        self.instructions = self.dataset.instructions_by_task_id()
+        self.val_set = None
+        if cfg.val is not None:
+            vstore = open_dataset(cfg.val, check_values=self.rank == 0)
+            if tuple(vstore.tasks) != tuple(store.tasks):
+                raise ValueError(f"the validation store holds tasks {vstore.tasks}, the training store {store.tasks}")
+            diff = vstore.settings.differences(
+                store.settings, ("split", *StoreSettings.RECOVERY), "the training store has"
+            )
+            if diff:
+                raise ValueError(
+                    f"the validation store {cfg.val} was collected otherwise than the training store {cfg.data} "
+                    f"({'; '.join(diff)}); collect both with the same settings and code"
+                )
+            self.val_set = KeyposeDataset.whole_store(vstore, self.tasks, action_horizon=horizon)
+        self.sampler = EpochBatchSampler(
+            len(self.dataset), cfg.batch_size, seed=cfg.seed, rank=self.rank, world=self.world
+        )
+        self.loader = torch.utils.data.DataLoader(
+            self.dataset, batch_sampler=self.sampler, num_workers=cfg.num_workers, collate_fn=collate
+        )
+
+    def _set_up_model(self) -> None:
+        cfg = self.cfg
+        torch.manual_seed(cfg.seed + self.rank)
+        self.policy: Policy = self.entry.policy(self.policy_config).to(self.device)
+        self.method = method_label(cfg.policy, self.policy.config, cfg)
+        self.opt = torch.optim.AdamW(_param_groups(self.policy, cfg.weight_decay), lr=cfg.lr, betas=tuple(cfg.betas))
+        self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, _schedule(cfg))
+        self.ema = copy.deepcopy(self.policy).eval() if cfg.ema_decay else None
+        self.gen = torch.Generator(device=self.device).manual_seed(cfg.seed * 1000 + self.rank)
+
+    def _start(self) -> None:
+        """A new run: the normaliser from the training rows, the run's config.json."""
+        self.policy.fit_normalizer(self.dataset.normalizer_stats())
+        if self.ema is not None:
+            self.ema.load_state_dict(self.policy.state_dict())
+        if self.rank == 0:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            record = {
+                "train": self.cfg.to_json(),
+                "policy": self.cfg.policy,
+                "policy_config": config_to_dict(self.policy.config),
+                "method": self.method,
+                "dataset": self.dataset.summary(),
+            }
+            (self.run_dir / "config.json").write_text(json.dumps(record, indent=1, default=str))
+
+    def _resume(self) -> None:
+        """Weights, optimiser, scheduler, data position and RNG states of the run's last checkpoint."""
+        last = resolve_checkpoint(self.run_dir / "last.json")
+        meta = json.loads((last / "meta.json").read_text())
+        _check_resumable(meta["train_config"], self.cfg)
+        load_weights(self.policy, last / WEIGHTS, map_location=self.device)
+        if self.ema is not None:
+            load_weights(self.ema, last / EMA_WEIGHTS, map_location=self.device)
+        state = load_train_state(last)
+        self.opt.load_state_dict(state["optimizer"])
+        self.sched.load_state_dict(state["scheduler"])
+        self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
+        self.best = state["best"]
+        rank = self.rank
+        torch.set_rng_state(state["torch_rng"][rank] if state["torch_rng"].dim() > 1 else state["torch_rng"])
+        self.gen.set_state(state["generator"][rank] if state["generator"].dim() > 1 else state["generator"])
+
+    # -- the loop ------------------------------------------------------------------------------------
+
+    def batches(self) -> Iterator[dict[str, Any]]:
+        """Training batches on the device from the current position on, epoch after epoch."""
+        while True:
+            self.dataset.set_epoch(self.epoch)
+            self.sampler.set_epoch(self.epoch, self.batch_in_epoch)
+            for batch in self.loader:
+                yield to_device(batch, self.device, self.instructions)
+            self.epoch, self.batch_in_epoch = self.epoch + 1, 0
+
+    def train_step(self, model: nn.Module, batch: dict[str, Any], use_bf16: bool) -> dict[str, float]:
+        """One optimiser step on ``batch`` (``model`` is the policy or its DDP wrapper); returns its scalars."""
+        batch["generator"] = self.gen
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=use_bf16):
+            loss, info = model(batch)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.cfg.grad_clip)
+        self.opt.step()
+        self.sched.step()
+        if self.ema is not None:
+            with torch.no_grad():
+                for pe, p in zip(self.ema.parameters(), self.policy.parameters(), strict=True):
+                    pe.lerp_(p, 1.0 - self.cfg.ema_decay)
+                for be, bp in zip(self.ema.buffers(), self.policy.buffers(), strict=True):
+                    be.copy_(bp)
+        self.step += 1
+        self.batch_in_epoch += 1
+        return {"loss": loss.item(), "grad_norm": grad_norm.item(), **info}
+
+    def validate(self) -> dict[str, float]:
+        """The offline metrics of the EMA weights (or the weights) on the validation set."""
+        assert self.val_set is not None
+        return offline_metrics(
+            self.ema or self.policy,
+            self.val_set,
+            batch_size=self.cfg.batch_size,
+            device=self.device,
+            seed=self.cfg.seed,
+        )
+
+    def checkpoint(self, metrics: dict[str, float]) -> Path | None:
+        """Save the current step (rank 0; every rank's RNG states under DDP) and move the pointers: ``last``, and
+        ``best`` where the validation accuracy is at least the best so far (the last without validation)."""
+        torch_rng, gen_state = torch.get_rng_state(), self.gen.get_state()
+        if self.world > 1:  # every rank's RNG states, so a resumed DDP run is exact too
+            torch_rng, gen_state = _gather(torch_rng, self.world), _gather(gen_state, self.world)
+        if self.rank != 0:
+            return None
+        state = {
+            "optimizer": self.opt.state_dict(),
+            "scheduler": self.sched.state_dict(),
+            "step": self.step,
+            "epoch": self.epoch,
+            "batch_in_epoch": self.batch_in_epoch,
+            "best": self.best,
+            "torch_rng": torch_rng,
+            "generator": gen_state,
+        }
+        meta = {"metrics": metrics, "train_config": self.cfg.to_json(), "method": self.method}
+        path = save_checkpoint(self.run_dir, self.step, self.policy, ema=self.ema, train_state=state, meta=meta)
+        set_pointer(self.run_dir, "last", path, step=self.step)
+        score = metrics.get("val/pos_acc_1cm")
+        if score is None and self.cfg.val is None:
+            set_pointer(self.run_dir, "best", path, step=self.step, rule="last (no validation set)")
+        elif score is not None and score >= self.best:
+            self.best = score
+            set_pointer(self.run_dir, "best", path, step=self.step, **{"val/pos_acc_1cm": score})
+        return path
+
+    def fit(self) -> Path:
+        """Train from the current step to ``cfg.steps``, validating and saving at their intervals; returns the
+        run folder."""
+        cfg, rank = self.cfg, self.rank
+        if self.step >= cfg.steps:
+            if rank == 0:
+                print(f"{self.run_dir}: already trained for {self.step} steps (asked for {cfg.steps}); nothing to do")
+            return self.run_dir
+        model: nn.Module = self.policy
+        if self.world > 1:
+            ids = [self.local_rank] if self.device.type == "cuda" else None
+            model = torch.nn.parallel.DistributedDataParallel(self.policy, device_ids=ids)
+        use_bf16 = cfg.bf16 if cfg.bf16 is not None else self.device.type == "cuda"
+        log = _Log(self.run_dir, rank, resume_step=self.step)
+        bar = None
+        if rank == 0 and cfg.progress:
+            bar = progress_bar(total=cfg.steps, initial=self.step, desc=f"train {self.method}", unit="it")
+        self.policy.train()
+        running: dict[str, float] = {}
+        batches = self.batches()
+        try:
+            while self.step < cfg.steps:
+                for k, v in self.train_step(model, next(batches), use_bf16).items():
+                    running[k] = running.get(k, 0.0) + v
+                step = self.step
+                if step % cfg.log_every == 0 or step == cfg.steps:
+                    n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
+                    means = {f"train/{k}": v / n for k, v in running.items()}
+                    means["train/lr"] = self.sched.get_last_lr()[0]
+                    log(step, means)
+                    running = {}
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{means['train/loss']:.3f}", refresh=False)
+                validating = self.val_set is not None and (step % cfg.val_every == 0 or step == cfg.steps)
+                metrics: dict[str, float] = {}
+                if validating and rank == 0:
+                    metrics = self.validate()
+                    log(step, metrics)
+                saving = step % cfg.ckpt_every == 0 or step == cfg.steps
+                if saving or (self.val_set is not None and step % cfg.val_every == 0):
+                    if self.world > 1:
+                        torch.distributed.barrier()
+                    self.checkpoint(metrics)
+                if bar is not None:
+                    bar.update(1)
+        finally:
+            if bar is not None:
+                bar.close()
+            log.close()
+        if self.world > 1:
+            torch.distributed.barrier()
+            # The DDP wrapper goes first, while the process group is still registered: freed after
+            # destroy_process_group, its reducer would free the gloo group under the GIL, whose destructor waits
+            # for gloo's worker thread, which may need the GIL: a deadlock at exit (docs/policies.md)
+            del model
+            gc.collect()
+            torch.distributed.destroy_process_group()
+        return self.run_dir
+
+
+class _Log:
+    """Scalars to TensorBoard (``<run>/tb``) and to ``<run>/metrics.jsonl`` (rank 0 only)."""
+
+    def __init__(self, run_dir: Path, rank: int, *, resume_step: int) -> None:
+        self.path, self.writer, self.t0 = run_dir / "metrics.jsonl", None, time.perf_counter()
+        if rank == 0:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(run_dir / "tb"), purge_step=resume_step if resume_step else None)
+
+    def __call__(self, step: int, values: dict[str, float]) -> None:
+        if self.writer is None:
+            return
+        for k, v in values.items():
+            self.writer.add_scalar(k, v, step)
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"step": step, "seconds": round(time.perf_counter() - self.t0, 2), **values}) + "\n")
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
+    """Train (or resume) the run ``cfg.out``; returns the run folder."""
+    return Trainer(cfg, resume=resume).fit()

@@ -6,7 +6,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from biroad.sim.constants import DEFAULT_CAMERAS
+from biroad.constants import DEFAULT_CAMERAS, DEFAULT_IMAGE_SIZE, DEFAULT_NHIST
+from biroad.policies.base import TrainDefaults
 
 # BiRoAD stages, named as in the paper's released implementation, and the paper's placements.
 STAGES: tuple[str, ...] = ("post_lang", "pre_self_attn", "post_self_attn", "position_head", "rotation_head")
@@ -17,7 +18,8 @@ PLACEMENTS: dict[str, tuple[str, ...]] = {
     "middle_late": ("post_self_attn", "position_head", "rotation_head"),
     "full": STAGES,
 }
-BIROAD_VARIANTS = (None, "biroad", "paired_mlp")
+BIROAD_VARIANTS = (None, "biroad", "paired_mlp")  # none, the module, the param-matched ablation
+BIROAD_MODES = ("residual", "direct")  # f + delta f, or delta f alone (the paper's direct ablation)
 
 
 @dataclass(frozen=True)
@@ -26,8 +28,8 @@ class FlowActorConfig:
 
     # observation interface
     cameras: tuple[str, ...] = DEFAULT_CAMERAS  # the cameras the policy reads (data order)
-    image_size: int = 128  # input images are image_size x image_size (PerAct2 / 3DFA: 128)
-    nhist: int = 3  # proprioception history (3DFA: 3)
+    image_size: int = DEFAULT_IMAGE_SIZE  # input images are image_size x image_size (PerAct2 / 3DFA: 128)
+    nhist: int = DEFAULT_NHIST  # proprioception history (3DFA: 3)
     instructions: tuple[str, ...] = ()  # the instructions the vocabulary is built from (set by training)
 
     # sizes
@@ -74,8 +76,8 @@ class FlowActorConfig:
             raise ValueError(f"biroad must be one of {BIROAD_VARIANTS}, got {self.biroad!r}")
         if self.biroad_placement not in PLACEMENTS:
             raise ValueError(f"biroad_placement must be one of {sorted(PLACEMENTS)}, got {self.biroad_placement!r}")
-        if self.biroad_mode not in ("residual", "direct"):
-            raise ValueError(f"biroad_mode must be 'residual' or 'direct', got {self.biroad_mode!r}")
+        if self.biroad_mode not in BIROAD_MODES:
+            raise ValueError(f"biroad_mode must be one of {BIROAD_MODES}, got {self.biroad_mode!r}")
         if self.embedding_dim % self.num_heads:
             raise ValueError(f"embedding_dim {self.embedding_dim} must be divisible by num_heads {self.num_heads}")
         if self.embedding_dim // self.num_heads < 6:
@@ -97,6 +99,25 @@ class FlowActorConfig:
         """The BiRoAD stages in use (empty without BiRoAD)."""
         return PLACEMENTS[self.biroad_placement] if self.biroad else ()
 
+    def label_parts(self) -> tuple[str, ...]:
+        """The variant's part of the method's name: ("BiRoAD (late, direct)",), ("Param.-matched MLP (full)",)."""
+        if not self.biroad:
+            return ()
+        name = "BiRoAD" if self.biroad == "biroad" else "Param.-matched MLP"
+        details = [
+            d
+            for d in (
+                self.biroad_placement if self.biroad_placement != "full" else "",
+                "direct" if self.biroad_mode == "direct" else "",
+                "per stage" if not self.biroad_shared else "",
+                "release bias" if self.biroad_antisym_bias else "",
+            )
+            if d
+        ]
+        if details:
+            return (f"{name} ({', '.join(details)})",)
+        return (name + (" (full)" if self.biroad == "paired_mlp" else ""),)
+
     def replace(self, **changes: Any) -> FlowActorConfig:
         return dataclasses.replace(self, **changes)
 
@@ -109,8 +130,8 @@ def _preset(base: dict[str, Any]):
 
 
 # Named presets. ``paper`` is 3DFA's PerAct2 setting (train with lr 1e-4, global batch 256, 500k steps);
-# ``cpu`` is sized to train on a 2-core machine in tens of minutes (and points at positions and predicts from
-# the flow's mean noise, which 3DFA does not: see ``position_anchor`` and ``flow_noise``); ``debug`` is for tests.
+# ``cpu`` is sized to train on a 2-core machine within the hour (and points at positions and predicts from the
+# flow's mean noise, which 3DFA does not: see ``position_anchor`` and ``flow_noise``); ``debug`` is for tests.
 PRESETS = {
     "debug": _preset(
         {
@@ -135,11 +156,8 @@ PRESETS = {
             "num_head_layers": 1,
             "num_scene_samples": 48,
             "dropout": 0.0,
-            # at 6,000 steps on 8 families it lifts the mean success from 6% to 22% (README)
-            "position_anchor": True,
-            # the flow starts from the prior's mean at inference: on two 8-family models (3DFA, + BiRoAD; same
-            # checkpoints and episodes) the mean success goes from 62% / 64% to 73% / 72% (README)
-            "flow_noise": 0.0,
+            "position_anchor": True,  # a small model regresses points slowly; pointing at one is quick to learn
+            "flow_noise": 0.0,  # a prediction that does not depend on the noise (measured: docs/policies.md)
         }
     ),
     "paper": _preset({}),
@@ -149,8 +167,8 @@ PRESETS = {
 INFERENCE_FIELDS: tuple[str, ...] = ("flow_steps", "flow_noise")
 
 # Training settings that go with each preset (used by ``biroad train`` unless given).
-TRAIN_DEFAULTS: dict[str, dict[str, Any]] = {
-    "debug": {"lr": 1e-3, "batch_size": 4, "steps": 4},
-    "cpu": {"lr": 5e-4, "batch_size": 32, "steps": 6000},
-    "paper": {"lr": 1e-4, "batch_size": 256, "steps": 500_000},
+TRAIN_DEFAULTS: dict[str, TrainDefaults] = {
+    "debug": TrainDefaults(lr=1e-3, batch_size=4, steps=4),
+    "cpu": TrainDefaults(lr=5e-4, batch_size=32, steps=6000),
+    "paper": TrainDefaults(lr=1e-4, batch_size=256, steps=500_000),
 }

@@ -31,12 +31,18 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from biroad.nn import BiRoAD, PairedMLP
+from biroad.nn import BiRoAD, PairedMLP, load_weights
 from biroad.policies.base import Policy, register_policy
 from biroad.policies.common.attention import AttentionBlock, sinusoidal
 from biroad.policies.common.geometry import depth_to_pcd, farthest_point_sampling, quat_to_6d, sixd_to_quat
 from biroad.policies.common.text import Tokenizer, build_vocab, words
-from biroad.policies.flow_actor.configuration import INFERENCE_FIELDS, PRESETS, STAGES, FlowActorConfig
+from biroad.policies.flow_actor.configuration import (
+    INFERENCE_FIELDS,
+    PRESETS,
+    STAGES,
+    TRAIN_DEFAULTS,
+    FlowActorConfig,
+)
 
 POS, ROT = slice(0, 3), slice(3, 9)
 
@@ -77,8 +83,6 @@ class SceneEncoder(nn.Module):
         self.downsample = cfg.image_downsample
         self.camera_embed = nn.Parameter(torch.zeros(len(cfg.cameras), cfg.embedding_dim))
         if cfg.backbone_weights:
-            from biroad.train.checkpoint import load_weights
-
             load_weights(self.net, cfg.backbone_weights)
 
     def forward(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -316,20 +320,21 @@ class FlowActor(Policy):
 
     @torch.no_grad()
     def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
+        """The next keypose ``(B, 1, 2, 8)`` (the flow actor's action horizon is one keypose)."""
         return self._predict(obs, self.encode(obs), generator)
 
     @torch.no_grad()
     def loss_and_predict(
         self, batch: Mapping[str, Any], generator: torch.Generator | None = None
     ) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
-        """As ``compute_loss`` then ``predict``, with the observation encoded once (validation: the encoding is
-        most of a forward pass: at the cpu preset 11.6 against 19.3 ms per row, benchmarks/policy_cost.py)."""
+        """As ``compute_loss`` then ``predict``, with the observation encoded once (the encoding is most of a
+        forward pass: benchmarks/README.md gives the saving)."""
         enc = self.encode(batch)
         loss, info = self._loss(batch, enc)
         return loss, info, self._predict(batch, enc, generator)
 
     def _loss(self, batch: Mapping[str, Any], enc: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
-        action = batch["action"][:, -1].float()  # (B, 2, 8): the next keypose
+        action = batch["action"][:, 0].float()  # (B, 2, 8): the next keypose
         x1 = self._target(action)
         gen = batch.get("generator")
         x0 = torch.randn(x1.shape, generator=gen, device=x1.device, dtype=x1.dtype)
@@ -361,9 +366,16 @@ class FlowActor(Policy):
         pos = self._unnorm(x[..., POS])
         quat = sixd_to_quat(x[..., ROT])
         grip = (torch.sigmoid(out[..., 9:10]) > 0.5).float()
-        return torch.cat([pos, quat, grip], dim=-1)  # (B, 2, 8)
+        return torch.cat([pos, quat, grip], dim=-1)[:, None]  # (B, 1, 2, 8)
 
 
-register_policy("flow_actor", config=FlowActorConfig, presets=PRESETS, inference_fields=INFERENCE_FIELDS)(FlowActor)
+register_policy(
+    "flow_actor",
+    config=FlowActorConfig,
+    presets=PRESETS,
+    display_name="3DFA",
+    train_defaults=TRAIN_DEFAULTS,
+    inference_fields=INFERENCE_FIELDS,
+)(FlowActor)
 
 __all__ = ["STAGES", "FlowActor", "FlowActorConfig"]
