@@ -1,7 +1,10 @@
 """biroad: role-adaptive bimanual robot learning.
 
-Subpackages: ``biroad.nn`` (the BiRoAD module), ``biroad.eval`` (role-balanced metrics and reports).
-The simulator suite, datasets, policies and trainer arrive as their issues land.
+Subpackages: ``biroad.nn`` (the BiRoAD module and its ablations), ``biroad.sim`` (the role-configurable MuJoCo
+suite), ``biroad.data`` (demonstrations, compositions, data-level baselines), ``biroad.policies`` (the policy
+contract, the registry and the policies), ``biroad.train`` (the trainer), ``biroad.eval`` (rollouts, diagnostics,
+role-balanced metrics, reports), ``biroad.bench`` (named experiments) and ``biroad.cli`` (the ``biroad``
+command); ``biroad.constants`` holds the names they share.
 """
 
 from importlib.metadata import PackageNotFoundError, version
