@@ -1,7 +1,7 @@
-"""What BiRoAD costs inside the flow actor: base vs + BiRoAD, measured in one run.
+"""What BiRoAD costs inside a policy (the flow actor, or the π0-style VLA): base vs + BiRoAD, in one run.
 
-Prints, for the ``cpu`` and ``paper`` presets (synthetic batches of the real shapes, 3 cameras at
-128 x 128):
+Prints, for the chosen presets (default: the flow actor's ``cpu`` and ``paper``, π0's ``cpu``: its paper size
+needs an accelerator; synthetic batches of the real shapes, 3 cameras at 128 x 128):
   * training steps per second (forward, backward, AdamW step; interleaved rounds, medians) and the
     ratio + BiRoAD / base;
   * peak memory of training (each variant in fresh subprocesses: the peak RSS of three training steps
@@ -14,7 +14,8 @@ Prints, for the ``cpu`` and ``paper`` presets (synthetic batches of the real sha
     for backward plus 16 B per parameter (fp32 weights, gradients and AdamW's two moments);
 and, with ``--episodes``, evaluation episodes per minute in the simulator (one worker, cpu preset).
 
-Usage: ``python benchmarks/policy_cost.py [--threads 2] [--batch 16] [--episodes 0] [--count-only]``
+Usage: ``python benchmarks/policy_cost.py [--policy flow_actor|pi0] [--presets cpu paper] [--threads 2]
+[--batch 16] [--episodes 0] [--count-only]``
 """
 
 from __future__ import annotations
@@ -44,8 +45,8 @@ def batch_for(policy, b: int) -> dict:
     return out
 
 
-def build(preset: str, biroad: bool):
-    p = make_policy("flow_actor", preset, instructions=INSTRUCTIONS, biroad="biroad" if biroad else None)
+def build(name: str, preset: str, biroad: bool):
+    p = make_policy(name, preset, instructions=INSTRUCTIONS, biroad="biroad" if biroad else None)
     p.fit_normalizer({"pos_min": torch.tensor([0.2, -0.5, 0.75]), "pos_max": torch.tensor([0.8, 0.5, 1.3])})
     return p
 
@@ -95,11 +96,11 @@ def step_accounting(policy, batch) -> dict:
     return {"flops": counter.get_total_flops(), "biroad_flops": biroad, "held": held, "ops": ops.ops}
 
 
-def memory_child(preset: str, biroad: bool, b: int, threads: int, steps: int) -> None:
+def memory_child(name: str, preset: str, biroad: bool, b: int, threads: int, steps: int) -> None:
     """Peak resident memory (kB) of a process that builds the policy and a batch, then trains ``steps``."""
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    policy = build(preset, biroad)
+    policy = build(name, preset, biroad)
     batch = batch_for(policy, b)
     step = step_fn(policy, batch)
     for _ in range(steps):
@@ -123,7 +124,7 @@ def peak_rss_kb() -> int:
 def peak_mb(args, preset: str, biroad: bool, steps: int) -> float:
     """Peak RSS (MB) of a fresh process that builds the policy and batch and trains ``steps`` steps."""
     cmd = [sys.executable, __file__, "--batch", str(args.batch), "--threads", str(args.threads)]
-    cmd += ["--memory-child", preset, "1" if biroad else "0", str(steps)]
+    cmd += ["--memory-child", args.policy, preset, "1" if biroad else "0", str(steps)]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])["peak_kb"] / 1024
 
@@ -159,24 +160,28 @@ def validation_speed(built_preset, rounds: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--policy", default="flow_actor", choices=("flow_actor", "pi0"))
+    parser.add_argument("--presets", nargs="+", default=None, help="default: cpu paper (flow_actor), cpu (pi0)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--batch", type=int, default=16, help="training batch (the paper's global batch is 256)")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=0, help="also time this many simulator episodes")
     parser.add_argument("--count-only", action="store_true", help="only the counted table (no timing: busy machines)")
-    parser.add_argument("--memory-child", nargs=3, help=argparse.SUPPRESS)
+    parser.add_argument("--memory-child", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.memory_child:
-        memory_child(
-            args.memory_child[0], args.memory_child[1] == "1", args.batch, args.threads, int(args.memory_child[2])
-        )
+        name, preset, biroad, steps = args.memory_child
+        memory_child(name, preset, biroad == "1", args.batch, args.threads, int(steps))
         return
+    presets = args.presets or (["cpu", "paper"] if args.policy == "flow_actor" else ["cpu"])
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {args.threads} thread(s), batch {args.batch}, 3 cameras at 128x128")
+    print(
+        f"{args.policy}: torch {torch.__version__}, {args.threads} thread(s), batch {args.batch}, 3 cameras at 128x128"
+    )
     built = {}
-    for preset in ("cpu", "paper"):
+    for preset in presets:
         torch.manual_seed(0)
-        pols = {v: build(preset, v).train() for v in (False, True)}
+        pols = {v: build(args.policy, preset, v).train() for v in (False, True)}
         built[preset] = pols, batch_for(pols[False], args.batch)
     print(f"\ncounted, not timed (one training step, batch {args.batch}):")
     print(
@@ -227,12 +232,13 @@ def main() -> None:
             f"| {preset} | {1 / t[False]:.2f} | {1 / t[True]:.2f} | {t[True] / t[False]:.3f} | {mem[False]:.0f} "
             f"| {mem[True]:.0f} | {mem[True] / max(mem[False], 1e-9):.3f} | {infer[False]:.1f} | {infer[True]:.1f} |"
         )
-    validation_speed(built["cpu"], args.rounds)
+    if "cpu" in built:
+        validation_speed(built["cpu"], args.rounds)
     if args.episodes:
         from biroad.eval.rollout import EpisodeRunner
 
         torch.set_num_threads(1)  # as an evaluation worker
-        runner = EpisodeRunner(build("cpu", True).eval())
+        runner = EpisodeRunner(build(args.policy, "cpu", True).eval())
         t0 = time.perf_counter()
         steps = 0
         for i in range(args.episodes):

@@ -128,3 +128,28 @@ def test_every_named_experiment_has_distinct_method_names():
         )
         for m in EXPERIMENTS["ablations"].methods
     ]
+
+
+@pytest.mark.slow
+def test_an_experiment_with_a_shared_pool_trains_other_policies_on_the_same_episodes(tmp_path, capsys, monkeypatch):
+    from biroad.bench import PI0, PI0_BIROAD
+
+    flow = Experiment(**TINY)
+    monkeypatch.setitem(EXPERIMENTS, "tiny", flow)
+    run_experiment(flow, tmp_path, workers=1, progress=False)
+    store = tmp_path / "tiny" / "data" / "train.zarr"
+    before = {p: p.stat().st_mtime_ns for p in store.rglob("*") if p.is_file()}
+    vla = Experiment(**{**TINY, "name": "tiny-pi0", "methods": (PI0, PI0_BIROAD), "pool": "tiny", "train_episodes": 9})
+    res = run_experiment(vla, tmp_path, workers=1, progress=True)
+    out = capsys.readouterr().out
+    assert not (tmp_path / "tiny-pi0" / "data").exists()  # no pool of its own: the owner's, as it was
+    assert {p: p.stat().st_mtime_ns for p in store.rglob("*") if p.is_file()} == before
+    assert res.methods() == ["π0-arch. (from scratch)", "π0-arch. (from scratch) + BiRoAD"]
+    assert "| π0-arch. (from scratch) + BiRoAD |" in out
+    for key in ("pi0-arch-from-scratch-2_1", "pi0-arch-from-scratch-biroad-2_1"):
+        config = json.loads((tmp_path / "tiny-pi0" / "runs" / key / "config.json").read_text())
+        assert config["train"]["data"] == str(store) and config["policy"] == "pi0"
+    # the same held-out episodes as the owner's evaluations
+    seeds = lambda r: [e["seed"] for e in r.episodes]  # noqa: E731
+    owner = Results.load(tmp_path / "tiny" / "results.json")
+    assert {seeds(r) == seeds(owner.records[0]) for r in res.records if r.role_config == "base"} == {True}

@@ -2,7 +2,8 @@
 
 Each experiment writes into ``<root>/<name>/``::
 
-    data/                 train.zarr, val.zarr (biroad collect)
+    data/                 train.zarr, val.zarr (biroad collect); an experiment with ``pool`` uses that experiment's
+                          folder instead, so both train and validate on the same episodes
     runs/<method>-<comp>/ one training run per method and composition (``-seed<S>`` appended for a
                           training seed other than the experiment's, ``biroad bench NAME --seeds``)
     eval/<method>-<comp>/ its evaluation records and results
@@ -56,6 +57,7 @@ class Experiment:
     methods: tuple[MethodSpec, ...]
     compositions: tuple[str, ...]
     tasks: tuple[str, ...] | None = None  # None: every registered task family
+    pool: str | None = None  # another experiment whose pool (data/) this one shares; None: its own
     train_episodes: int = 95  # collected per task and configuration
     val_episodes: int = 10
     perturb: float = 0.0  # m: recovery demonstrations in the training pool (``biroad collect --perturb``)
@@ -77,6 +79,8 @@ PUSH = 1 / 3
 
 FLOW = MethodSpec()
 FLOW_BIROAD = MethodSpec(overrides={"biroad": "biroad", "biroad_placement": "full", "biroad_mode": "residual"})
+PI0 = MethodSpec(policy="pi0")
+PI0_BIROAD = MethodSpec(policy="pi0", overrides={"biroad": "biroad"})  # the suffix's last layer and the head
 
 EXPERIMENTS: dict[str, Experiment] = {
     "quick": Experiment(
@@ -134,11 +138,22 @@ EXPERIMENTS: dict[str, Experiment] = {
         push_scale=PUSH,
         compositions=("50_50", "95_5"),
     ),
+    "main-pi0": Experiment(
+        name="main-pi0",
+        description="the π0-style VLA (from scratch) vs + BiRoAD (the suffix's last layer and the head) at 50:50 and "
+        "95:5 on every family, cpu preset, on main-flow's pool and held-out episodes (the paper's main comparison "
+        "for π0)",
+        methods=(PI0, PI0_BIROAD),
+        pool="main-flow",
+        perturb=RECOVERY,
+        push_scale=PUSH,
+        compositions=("50_50", "95_5"),
+    ),
 }
 
 
 def _slug(text: str) -> str:
-    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
+    return re.sub(r"[^a-z0-9]+", "-", text.lower().replace("π", "pi")).strip("-")
 
 
 def _check_seeds(seeds: int | Sequence[int]) -> tuple[int, ...]:
@@ -240,22 +255,23 @@ def run_experiment(
     say = print if progress else (lambda *a, **k: None)
     say(f"== {exp.name}: {exp.description}")
     say(f"   tasks {', '.join(tasks)}; results under {folder}")
-    data = folder / "data"
+    data = Path(root) / (exp.pool or exp.name) / "data"
+    owner = EXPERIMENTS[exp.pool] if exp.pool else exp  # the experiment whose pool this is: its settings
     pool = CollectConfig(
         tasks=tasks,
         out=data,
-        train_episodes=exp.train_episodes,
-        val_episodes=exp.val_episodes,
-        image_size=exp.image_size,
+        train_episodes=owner.train_episodes,
+        val_episodes=owner.val_episodes,
+        image_size=owner.image_size,
         workers=workers,
-        perturb=exp.perturb,
-        push_scale=exp.push_scale,
+        perturb=owner.perturb,
+        push_scale=owner.push_scale,
     )
     try:
         timed("collect", lambda: collect(pool, progress=progress))
     except StoreError as err:
         raise StoreError(
-            f"{err}. The experiment's pool under {folder} no longer matches this code: run the experiment under "
+            f"{err}. The pool under {data} no longer matches this code or these tasks: run the experiment under "
             "another results folder (--root NEW); the runs and results already under this one stay as they are"
         ) from err
     plans = []  # (label, key, composition, seed, run folder, training config)

@@ -35,10 +35,11 @@ def test_the_registry_knows_each_policy(name):
         entry.make_config("huge")
 
 
+@pytest.mark.parametrize("preset", ["debug", "cpu"])
 @pytest.mark.parametrize("name", POLICIES)
-def test_every_policy_predicts_its_horizon_and_hands_it_out_one_keypose_at_a_time(name, tmp_path):
+def test_every_policy_predicts_its_horizon_and_hands_it_out_one_keypose_at_a_time(name, preset, tmp_path):
     torch.manual_seed(0)
-    policy = fitted(make_policy(name, "debug", instructions=INSTRUCTIONS)).eval()
+    policy = fitted(make_policy(name, preset, instructions=INSTRUCTIONS)).eval()
     k = policy.action_horizon
     assert policy.data_spec == get_policy(name).data_spec(policy.config)
     batch = synthetic_batch(policy)

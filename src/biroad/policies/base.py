@@ -11,7 +11,9 @@ this contract:
 * ``reset()`` — forget the episode so far (the chunk not yet sent); every rollout calls it at the start
   of an episode;
 * ``fit_normalizer(stats)`` — set the workspace bounds from the training data before training; they are
-  part of the state dict.
+  part of the state dict;
+* ``load_pretrained()`` — load the local weights file the config names (``backbone_weights``, ``pretrained``)
+  when a training run starts; a saved policy never reads it again.
 
 ``loss_and_predict(batch, generator=None)`` gives the loss and ``predict`` for one batch (validation needs
 both); by default it calls the two, and a policy whose two share work overrides it with the same results.
@@ -30,7 +32,8 @@ which evaluation may set: ``biroad eval --set``, ``with_inference``) and whether
 What a policy needs from the data (``DataSpec``: cameras, image size, history, point cloud, action horizon)
 follows from its config. Every config has the fields ``cameras``, ``image_size``, ``nhist`` and
 ``instructions`` (training sets them from the store); ``action_horizon`` where it predicts more than one
-keypose. A config may name its variant for tables with ``label_parts() -> tuple[str, ...]``.
+keypose. A config may name its variant for tables with ``label_parts() -> tuple[str, ...]`` and itself with
+``label_name()`` (else the display name).
 """
 
 from __future__ import annotations
@@ -122,6 +125,10 @@ class Policy(nn.Module, ABC):
     @abstractmethod
     def fit_normalizer(self, stats: Mapping[str, torch.Tensor]) -> None: ...
 
+    def load_pretrained(self) -> None:
+        """Load the pretrained weights the config names, if any (the trainer calls it when a run starts; a saved
+        policy is rebuilt from its own weights and never reads the file). Nothing by default."""
+
     def reset(self) -> None:
         """Start a new episode: drop the keyposes of the last chunk not yet sent."""
         self._chunk = []
@@ -195,8 +202,9 @@ class PolicyEntry:
 
     def label(self, config: Any) -> str:
         """The method's name in tables: the display name and the config's variant ("3DFA + BiRoAD (late)")."""
+        name = config.label_name() if hasattr(config, "label_name") else self.display_name
         parts = config.label_parts() if hasattr(config, "label_parts") else ()
-        return " + ".join([self.display_name, *parts])
+        return " + ".join([name, *parts])
 
 
 _REGISTRY: dict[str, PolicyEntry] = {}
@@ -251,7 +259,7 @@ def register_policy(
 
 
 def _load_builtin() -> None:
-    from biroad.policies import flow_actor  # noqa: F401  (registers)
+    from biroad.policies import flow_actor, pi0  # noqa: F401  (registers)
 
 
 def list_policies() -> list[str]:

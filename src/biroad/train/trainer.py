@@ -277,7 +277,9 @@ class Trainer:
         self.gen = torch.Generator(device=self.device).manual_seed(cfg.seed * 1000 + self.rank)
 
     def _start(self) -> None:
-        """A new run: the normaliser from the training rows, the run's config.json."""
+        """A new run: pretrained weights if the config names them, the normaliser from the training rows, the
+        run's config.json."""
+        self.policy.load_pretrained()
         self.policy.fit_normalizer(self.dataset.normalizer_stats())
         if self.ema is not None:
             self.ema.load_state_dict(self.policy.state_dict())

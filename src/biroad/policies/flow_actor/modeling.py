@@ -82,8 +82,6 @@ class SceneEncoder(nn.Module):
         self.proj = nn.Conv2d(chans[-1], cfg.embedding_dim, 1)
         self.downsample = cfg.image_downsample
         self.camera_embed = nn.Parameter(torch.zeros(len(cfg.cameras), cfg.embedding_dim))
-        if cfg.backbone_weights:
-            load_weights(self.net, cfg.backbone_weights)
 
     def forward(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``rgb`` (B, ncam, 3, H, W) uint8 and ``xyz`` (B, ncam, 3, h', w'), the point seen at the centre of each
@@ -181,6 +179,11 @@ class FlowActor(Policy):
         self.register_buffer("pos_max", torch.full((3,), 1.0))
         self.register_buffer("normalizer_fitted", torch.zeros((), dtype=torch.bool))
         self.stage_calls: list[str] = []  # the stages BiRoAD ran at, in the last forward (for tests)
+
+    def load_pretrained(self) -> None:
+        """The CNN's weights from ``config.backbone_weights`` (a local safetensors file), loaded strictly."""
+        if self.config.backbone_weights:
+            load_weights(self.scene.net, self.config.backbone_weights)
 
     # -- normalisation ----------------------------------------------------------------------------
 
