@@ -116,3 +116,10 @@ def test_registration_refuses_what_the_rest_of_biroad_could_not_use():
     assert "tiny" not in list_policies()
     # an unregistered policy still says what it reads: the horizon from its config
     assert Tiny(_Config()).data_spec == DataSpec(cameras=("front",), image_size=32, nhist=3, action_horizon=4)
+
+
+def test_an_unknown_config_field_is_refused_with_the_fields_there_are():
+    with pytest.raises(ValueError, match=r"no config fields 'biroad_placement'.*its fields: .*biroad_layers"):
+        get_policy("pi0").make_config("debug", biroad_placement="late")
+    with pytest.raises(ValueError, match=r"'embeding_dim' \(did you mean 'embedding_dim'\?\)"):
+        make_policy("flow_actor", "debug", embeding_dim=8)

@@ -190,6 +190,16 @@ class PolicyEntry:
         """The config of ``preset`` with field overrides (no model is built)."""
         if preset not in self.presets:
             raise KeyError(f"policy {self.name!r} has no preset {preset!r}; presets: {', '.join(self.presets)}")
+        fields = [f.name for f in dataclasses.fields(self.config)]
+        unknown = [k for k in overrides if k not in fields]
+        if unknown:
+            hints = [
+                f"{k!r} (did you mean {m[0]!r}?)" if (m := difflib.get_close_matches(k, fields, n=1)) else repr(k)
+                for k in unknown
+            ]
+            raise ValueError(
+                f"policy {self.name!r} has no config fields {', '.join(hints)}; its fields: {', '.join(fields)}"
+            )
         return self.presets[preset](**overrides)
 
     def training_defaults(self, preset: str) -> TrainDefaults:
