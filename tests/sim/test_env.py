@@ -241,3 +241,39 @@ def test_passes_gymnasiums_env_checker():
     e = sim.make("pick_up_plate", image_size=32)
     check_env(e, skip_render_check=True)
     e.close()
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:.*Box observation space m:UserWarning")
+@pytest.mark.parametrize("gym_id", sim.env_ids())
+def test_every_gymnasium_id_makes_its_task_renders_and_passes_the_checker(gym_id):
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(gym_id, render_mode="rgb_array", image_size=32, render_size=48)
+    base = env.unwrapped
+    assert isinstance(base, sim.BimanualEnv) and sim.env_id(base.task_name, base.role_config) == gym_id
+    obs, info = env.reset(seed=5)
+    picture = env.render()
+    assert picture.shape == (48, 48, 3) and picture.dtype == np.uint8 and picture.std() > 0
+    direct = sim.make(base.task_name, role_config=base.role_config, image_size=32)
+    np.testing.assert_array_equal(direct.reset(seed=5)[0]["rgb"], obs["rgb"])  # the same episode
+    direct.close()
+    check_env(base)  # the render check too
+    env.close()
+
+
+def test_gymnasium_ids_and_render_arguments():
+    import gymnasium as gym
+
+    assert sim.env_id("put_item_in_drawer", "reversed") == "biroad/PutItemInDrawer-reversed-v0"
+    assert len(sim.env_ids()) == 2 * len(sim.list_tasks()) and set(sim.env_ids()) <= set(gym.registry)
+    assert sim.register_envs() == sim.env_ids()  # registering again changes nothing
+    with pytest.raises(ValueError, match="unknown role configuration"):
+        sim.env_id("handover", "mirrored")
+    with pytest.raises(ValueError, match="render_mode must be None or 'rgb_array'"):
+        sim.make("handover", render_mode="human")
+    env = sim.make("handover", image_size=32)
+    env.reset(seed=0)
+    assert env.render() is None  # no render mode, as gymnasium's
+    env.close()

@@ -7,6 +7,7 @@ scripted experts, RGB-D cameras and point clouds::
     env = sim.make("handover", role_config="reversed")
     obs, info = env.reset(seed=3)
     result = sim.run_expert("handover", role_config="base", seed=3)
+    env = gymnasium.make("biroad/Handover-reversed-v0", render_mode="rgb_array")   # the same, through gymnasium
 """
 
 import os
@@ -16,7 +17,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering by default
 from biroad.sim.constants import CAMERAS, DEFAULT_CAMERAS, ROLE_CONFIGS
 from biroad.sim.env import BimanualEnv, make
 from biroad.sim.expert import ExpertResult, run_expert
+from biroad.sim.registration import env_id, env_ids, register_envs
 from biroad.sim.tasks import get_task, list_tasks, register_task
+
+register_envs()  # gymnasium.make("biroad/<Task>-<config>-v0")
 
 __all__ = [
     "CAMERAS",
@@ -24,9 +28,12 @@ __all__ = [
     "ROLE_CONFIGS",
     "BimanualEnv",
     "ExpertResult",
+    "env_id",
+    "env_ids",
     "get_task",
     "list_tasks",
     "make",
+    "register_envs",
     "register_task",
     "run_expert",
 ]

@@ -16,6 +16,10 @@ Observations (``ncam`` cameras of ``H x W``)::
 ``info`` holds ``success``, ``failure_reason`` (None, "timeout", "unreachable", "unstable"),
 ``roles`` (the role name of the left and the right arm, for analysis only: never a policy input),
 ``instruction``, ``seed`` and ``step``.
+
+``render_mode="rgb_array"``: ``render()`` returns a ``(render_size, render_size, 3)`` uint8 picture from
+``render_camera`` (gymnasium's convention; the observations' cameras are unaffected). Every task and
+configuration is registered with gymnasium as ``biroad/<Task>-<config>-v0`` (``biroad.sim.registration``).
 """
 
 from __future__ import annotations
@@ -117,7 +121,7 @@ class BimanualSim:
 class BimanualEnv(gym.Env):
     """A role-configurable bimanual task as a gymnasium environment; see the module docstring."""
 
-    metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium's convention)
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}  # noqa: RUF012 (gymnasium's convention; ~2 keyposes/s)
 
     def __init__(
         self,
@@ -128,8 +132,17 @@ class BimanualEnv(gym.Env):
         image_size: int = C.DEFAULT_IMAGE_SIZE,
         max_steps: int = C.DEFAULT_MAX_STEPS,
         point_cloud: bool = True,
+        render_mode: str | None = None,
+        render_camera: str = C.FRONT,
+        render_size: int = 256,
     ) -> None:
         cameras = tuple(cameras)
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if render_camera not in C.CAMERAS:
+            raise ValueError(f"unknown render_camera {render_camera!r}; known cameras: {', '.join(C.CAMERAS)}")
+        if not isinstance(render_size, int) or not 16 <= render_size <= MAX_IMAGE:
+            raise ValueError(f"render_size must be an int in [16, {MAX_IMAGE}], got {render_size!r}")
         unknown = [c for c in cameras if c not in C.CAMERAS]
         if unknown:
             raise ValueError(f"unknown camera(s) {unknown}; known cameras: {', '.join(C.CAMERAS)}")
@@ -146,8 +159,10 @@ class BimanualEnv(gym.Env):
         self.image_size = image_size
         self.max_steps = max_steps
         self.point_cloud = point_cloud
+        self.render_mode, self.render_camera, self.render_size = render_mode, render_camera, render_size
         self.instruction = self.sim.task.instruction
         self._renderer: Renderer | None = None
+        self._picture_renderer: Renderer | None = None
         self._steps = 0
         self._seed: int | None = None
         n, h = len(cameras), image_size
@@ -204,10 +219,21 @@ class BimanualEnv(gym.Env):
         info = self._info(success=success, failure=failure, detail=result.detail)
         return self._observe(), float(success), terminated, truncated, info
 
+    def render(self) -> np.ndarray | None:
+        """The scene from ``render_camera``, ``(render_size, render_size, 3)`` uint8 (``render_mode="rgb_array"``;
+        None without a render mode, as gymnasium's)."""
+        if self.render_mode is None:
+            return None
+        if self._picture_renderer is None:
+            self._picture_renderer = Renderer(self.sim.model, self.render_size, self.render_size)
+        rgb, _ = self._picture_renderer.render(self.sim.cell.data, self.sim.cell.camera_ids[self.render_camera])
+        return np.ascontiguousarray(rgb.transpose(1, 2, 0))
+
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for r in (self._renderer, self._picture_renderer):
+            if r is not None:
+                r.close()
+        self._renderer = self._picture_renderer = None
 
     # -- helpers ----------------------------------------------------------------------------------
 
@@ -263,11 +289,15 @@ def make(
     image_size: int = C.DEFAULT_IMAGE_SIZE,
     max_steps: int = C.DEFAULT_MAX_STEPS,
     point_cloud: bool = True,
+    render_mode: str | None = None,
+    render_camera: str = C.FRONT,
+    render_size: int = 256,
 ) -> BimanualEnv:
     """Build the environment of ``task`` in ``role_config`` ("base" or "reversed").
 
     ``point_cloud=False`` leaves ``pcd`` out of the observations (it follows from ``depth``,
     ``intrinsics`` and ``extrinsics``), which saves its cost when recording datasets.
+    ``gymnasium.make("biroad/<Task>-<config>-v0", ...)`` takes the same keywords.
     """
     return BimanualEnv(
         task,
@@ -276,4 +306,7 @@ def make(
         image_size=image_size,
         max_steps=max_steps,
         point_cloud=point_cloud,
+        render_mode=render_mode,
+        render_camera=render_camera,
+        render_size=render_size,
     )
