@@ -53,5 +53,8 @@ if ! "$PY" -c 'import torch' 2>/dev/null; then
 fi
 
 "${PIP[@]}" install -e ".[dev]"
+# openpi's client, which the server's test drives: its package pins numpy < 2 for parts of it that the websocket
+# client does not use (it needs websockets and msgpack, installed above), so it is installed without them
+"${PIP[@]}" install --no-deps "openpi-client==0.1.2"
 "$VENV/bin/biroad" --version
 echo "[setup] done. Run the tests with: $VENV/bin/python -m pytest"

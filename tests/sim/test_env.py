@@ -253,7 +253,7 @@ def test_every_gymnasium_id_makes_its_task_renders_and_passes_the_checker(gym_id
     env = gym.make(gym_id, render_mode="rgb_array", image_size=32, render_size=48)
     base = env.unwrapped
     assert isinstance(base, sim.BimanualEnv) and sim.env_id(base.task_name, base.role_config) == gym_id
-    obs, info = env.reset(seed=5)
+    obs, _ = env.reset(seed=5)
     picture = env.render()
     assert picture.shape == (48, 48, 3) and picture.dtype == np.uint8 and picture.std() > 0
     direct = sim.make(base.task_name, role_config=base.role_config, image_size=32)

@@ -291,6 +291,20 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve(args: argparse.Namespace) -> int:
+    from biroad.policies.checkpoint import load_policy
+    from biroad.serve import PolicyServer
+
+    policy = load_policy(args.checkpoint, inference=_settings(args.set))
+    server = PolicyServer(policy, host=args.host, port=args.port, max_requests=args.max_requests)
+    print(f"serving {policy.name} from {args.checkpoint} on ws://{args.host}:{server.port} (Ctrl-C stops)", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        server.stop()
+    return 0
+
+
 def _tasks(args: argparse.Namespace) -> int:
     from biroad.sim import get_task, list_tasks
 
@@ -502,6 +516,14 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true")
 
 
+def _serve_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("checkpoint", help="checkpoint folder, run folder (its best) or best.json/last.json")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; 0.0.0.0: all)")
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0: a free one)")
+    p.add_argument("--max-requests", type=int, default=None, help="stop after answering this many observations")
+    p.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
+
+
 # name: (help, description, the function adding its arguments, the function running it)
 COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[..., int]]] = {
     "report": (
@@ -569,6 +591,12 @@ COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None], C
         "Run a named experiment.",
         _bench_args,
         _bench,
+    ),
+    "serve": (
+        "serve a checkpoint over a websocket in openpi's protocol (openpi-client's WebsocketClientPolicy)",
+        "Serve a policy to robots and other simulators: msgpack observations in, {'actions': (K, 2, 8)} out.",
+        _serve_args,
+        _serve,
     ),
     "tasks": ("list the registered task families", "List the registered task families.", lambda p: None, _tasks),
 }
