@@ -217,10 +217,13 @@ def run_experiment(
     tasks: tuple[str, ...] | None = None,
     jobs: int = 1,
     seeds: Sequence[int] | None = None,
+    backend: str = "process",
+    ray_address: str | None = None,
 ) -> Results:
     """Run (or resume) ``exp`` under ``root``; returns the combined results and writes the report.
     ``jobs > 1`` trains that many runs at a time, each in its own process with its share of the cores.
-    ``seeds``: the training seeds of every method and composition (default: the experiment's one seed)."""
+    ``seeds``: the training seeds of every method and composition (default: the experiment's one seed).
+    ``backend="ray"`` evaluates on Ray actors (``EvalConfig.backend``; at ``ray_address``, else locally)."""
     from biroad.data import CollectConfig, StoreError, collect, store_path
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
@@ -329,6 +332,8 @@ def run_experiment(
                     composition=comp,
                     train_seed=seed,
                     progress=progress,
+                    backend=backend,
+                    ray_address=ray_address,
                 )
             ),
         )

@@ -126,3 +126,32 @@ def test_every_rollout_resets_the_policy_and_plays_its_chunks_out():
     expert_handoff(policy, "handover", "base", expert_steps=[0, 1], episodes=1, max_steps=2)
     first_moves(policy, "handover", "base", episodes=1)
     assert policy.resets == 1 + 2 + 1  # every episode of every diagnostic starts afresh
+
+
+@pytest.fixture
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # evaluate joins it rather than start one
+    yield ray
+    ray.shutdown()
+
+
+@pytest.mark.slow
+def test_ray_actors_give_exactly_the_records_of_the_process_pool_and_resume_alike(run, tmp_path, local_ray):
+
+    def without_time(out):
+        recs = read_records(out / "episodes.jsonl")
+        return sorted(({k: v for k, v in r.items() if k != "seconds"} for r in recs), key=lambda r: str(r))
+
+    kw = dict(checkpoint=str(run), episodes=2, max_steps=4, workers=2, progress=False)
+    evaluate(EvalConfig(out=str(tmp_path / "pool"), **kw))
+    evaluate(EvalConfig(out=str(tmp_path / "ray"), backend="ray", **kw))
+    assert (
+        without_time(tmp_path / "ray") == without_time(tmp_path / "pool") and len(without_time(tmp_path / "ray")) == 4
+    )
+    # resumable whichever backend ran the episodes: a larger evaluation on Ray adds only the new ones
+    evaluate(EvalConfig(out=str(tmp_path / "pool"), **{**kw, "episodes": 3}, backend="ray"))
+    recs = read_records(tmp_path / "pool" / "episodes.jsonl")
+    assert len(recs) == 6 and len({(r["task"], r["role_config"], r["seed"]) for r in recs}) == 6
+    with pytest.raises(ValueError, match="backend must be one of"):
+        evaluate(EvalConfig(out=str(tmp_path / "x"), backend="slurm", **kw))

@@ -188,6 +188,8 @@ def _eval(args: argparse.Namespace) -> int:
         videos=args.videos,
         inference=_settings(args.set),
         progress=not args.no_progress,
+        backend=args.backend,
+        ray_address=args.ray_address,
     )
     results = evaluate(cfg)
     print(summary_table(results))
@@ -287,6 +289,8 @@ def _bench(args: argparse.Namespace) -> int:
         tasks=tuple(args.tasks) if args.tasks else None,
         jobs=args.jobs,
         seeds=args.seeds,
+        backend=args.backend,
+        ray_address=args.ray_address,
     )
     return 0
 
@@ -459,7 +463,8 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--episodes", type=int, default=default("episodes"), help="per task and configuration (default %(default)s)"
     )
-    p.add_argument("--workers", type=int, default=default("workers"))
+    p.add_argument("--workers", type=int, default=default("workers"), help="simulators at a time (processes or actors)")
+    _backend_args(p, default)
     p.add_argument("--max-steps", type=int, default=default("max_steps"), help="keyposes per episode at most")
     p.add_argument("--method", default=None)
     p.add_argument(
@@ -467,6 +472,23 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
+
+
+def _backend_args(p: argparse.ArgumentParser, default) -> None:
+    from biroad.eval.rollout import BACKENDS
+
+    p.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default=default("backend"),
+        help="where the episodes run: 'process' (a pool here, default) or 'ray' (Ray actors; pip install "
+        "'biroad[ray]')",
+    )
+    p.add_argument(
+        "--ray-address",
+        default=default("ray_address"),
+        help="with --backend ray: the cluster to join (auto, ray://HOST:10001; default: RAY_ADDRESS, else a local Ray)",
+    )
 
 
 def _keypose_errors_args(p: argparse.ArgumentParser) -> None:
@@ -495,7 +517,10 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     p.description = "Experiments: " + "; ".join(f"{k}: {v.description}" for k, v in EXPERIMENTS.items())
     p.add_argument("name", choices=sorted(EXPERIMENTS), help="experiment")
     p.add_argument("--root", default=default("root"), help="results folder (default ./%(default)s)")
-    p.add_argument("--workers", type=int, default=default("workers"), help="simulator processes (default %(default)s)")
+    p.add_argument("--workers", type=int, default=default("workers"), help="simulators at a time (default %(default)s)")
+    from biroad.eval.rollout import EvalConfig
+
+    _backend_args(p, lambda name: _default(EvalConfig, name))
     p.add_argument(
         "--jobs",
         type=int,

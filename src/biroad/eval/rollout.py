@@ -14,7 +14,7 @@ folder always come from one policy.
 
 ``EpisodeRunner(policy).run(task, role_config, seed)`` plays one episode of any ``Policy`` (``reset()`` at
 its start, then ``select_action`` per keypose) and returns its record; ``evaluate`` runs one per worker
-process.
+process, or one per Ray actor (``backend="ray"``: on a cluster, one simulator per CPU), the records the same.
 """
 
 from __future__ import annotations
@@ -47,7 +47,11 @@ class EvalConfig:
     out: str  # folder for episodes.jsonl, results.json and videos/
     tasks: tuple[str, ...] | None = None  # default: the tasks the policy was trained on
     episodes: int = 50  # per task and configuration
-    workers: int = 1
+    workers: int = 1  # simulators at a time: processes on this machine, or Ray actors (``backend="ray"``)
+    backend: str = "process"  # "process": a pool of processes here; "ray": Ray actors, on a cluster or locally
+    ray_address: str | None = (
+        None  # backend "ray": the cluster ("auto", "ray://host:10001"); None: RAY_ADDRESS or local
+    )
     max_steps: int = DEFAULT_MAX_STEPS
     method: str | None = None  # the name in results (default: the training run's)
     composition: str | None = None  # default: the training run's
@@ -219,6 +223,43 @@ def _load_runner(checkpoint: str, inference: dict[str, Any], max_steps: int, cam
     return EpisodeRunner(load_policy(checkpoint, inference=inference).eval(), max_steps=max_steps, video_camera=camera)
 
 
+BACKENDS = ("process", "ray")
+
+
+def _run_on_ray(jobs: list[tuple], runner_args: tuple, cfg: EvalConfig):
+    """The episodes as calls to ``cfg.workers`` Ray actors, one simulator and one policy each (one CPU), in the
+    order they finish. Joins the cluster at ``cfg.ray_address`` (or ``RAY_ADDRESS``), else starts Ray here with
+    ``cfg.workers`` CPUs; the checkpoint's path must be readable where the actors run (shared storage)."""
+    try:
+        import ray
+        from ray.util import ActorPool
+    except ImportError:
+        raise RuntimeError("backend 'ray' needs Ray: pip install 'biroad[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        if cfg.ray_address or os.environ.get("RAY_ADDRESS"):
+            ray.init(address=cfg.ray_address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=cfg.workers, include_dashboard=False, log_to_driver=False)
+    try:
+        worker = ray.remote(num_cpus=1, runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})(_RayEpisodes)
+        pool = ActorPool([worker.remote(*runner_args) for _ in range(max(1, min(cfg.workers, len(jobs))))])
+        yield from pool.map_unordered(lambda actor, job: actor.run.remote(*job), jobs)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+class _RayEpisodes:
+    """A Ray actor holding one ``EpisodeRunner`` (the process pool's worker, as an actor)."""
+
+    def __init__(self, *runner_args: Any) -> None:
+        self.runner = _load_runner(*runner_args)
+
+    def run(self, task: str, role_config: str, seed: int, video: str | None) -> dict[str, Any]:
+        return self.runner.run(task, role_config, seed, video=video)
+
+
 def _init_worker(*args: Any) -> None:
     global _runner
     _runner = _load_runner(*args)
@@ -317,6 +358,8 @@ def evaluate(cfg: EvalConfig) -> Results:
     from biroad.policies.checkpoint import load_config
     from biroad.sim import get_task
 
+    if cfg.backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {cfg.backend!r}")
     info = _run_info(cfg.checkpoint)
     tasks = list(cfg.tasks or info["tasks"] or [])
     if not tasks:
@@ -353,7 +396,10 @@ def evaluate(cfg: EvalConfig) -> Results:
         if bar is not None:
             bar.update(1)
 
-    if jobs and cfg.workers > 1:
+    if jobs and cfg.backend == "ray":
+        for rec in _run_on_ray(jobs, runner_args, cfg):
+            record(rec)
+    elif jobs and cfg.workers > 1:
         with ProcessPoolExecutor(
             cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=runner_args
         ) as pool:
