@@ -309,6 +309,24 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from biroad.data.lerobot import export_lerobot
+
+    out = export_lerobot(args.store, args.out, fps=args.fps, codec=args.codec)
+    print(f"wrote the LeRobot v3.0 dataset {out} (open it with LeRobotDataset(repo_id, root={str(out)!r}))")
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from biroad.data import open_dataset
+    from biroad.data.lerobot import import_lerobot
+
+    out = import_lerobot(args.src, args.out, nhist=args.nhist, split=args.split)
+    s = open_dataset(out)
+    print(f"wrote the store {out}: {s.num_episodes} episodes, {s.num_rows} rows, tasks {', '.join(s.tasks)}")
+    return 0
+
+
 def _tasks(args: argparse.Namespace) -> int:
     from biroad.sim import get_task, list_tasks
 
@@ -549,6 +567,41 @@ def _serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
 
 
+def _export_args(p: argparse.ArgumentParser) -> None:
+    from biroad.data import lerobot
+
+    p.add_argument("format", choices=["lerobot"], help="the dataset format (lerobot: LeRobotDataset v3.0)")
+    p.add_argument("store", help="a demonstration store (e.g. DIR/train.zarr)")
+    p.add_argument("out", help="the new dataset folder (an existing one is refused)")
+    p.add_argument(
+        "--fps",
+        type=int,
+        default=_arg_default(lerobot.export_lerobot, "fps"),
+        help="frames per second on the video clock (a frame is a keypose; default %(default)s)",
+    )
+    p.add_argument(
+        "--codec",
+        choices=sorted(lerobot.VIDEO_CODECS),
+        default=lerobot.DEFAULT_VIDEO_CODEC,
+        help="video codec: h264 (plays everywhere), lossless (bit-exact frames), av1 (default %(default)s)",
+    )
+
+
+def _import_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("format", choices=["lerobot"], help="the dataset format (lerobot: LeRobotDataset v3.0)")
+    p.add_argument("src", help="the dataset folder (as 'biroad export lerobot' writes it)")
+    p.add_argument("out", help="the new store path (e.g. DIR/train.zarr; an existing one is refused)")
+    p.add_argument(
+        "--nhist", type=int, default=None, help="proprioception history per row (default: the exported store's, else 3)"
+    )
+    p.add_argument(
+        "--split",
+        choices=["train", "val"],
+        default=None,
+        help="the store's split (default: the exported store's, else train)",
+    )
+
+
 # name: (help, description, the function adding its arguments, the function running it)
 COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[..., int]]] = {
     "report": (
@@ -622,6 +675,18 @@ COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None], C
         "Serve a policy to robots and other simulators: msgpack observations in, {'actions': (K, 2, 8)} out.",
         _serve_args,
         _serve,
+    ),
+    "export": (
+        "export a demonstration store as a LeRobot dataset (v3.0: parquet, one video per camera)",
+        "Export a store for LeRobot's tools: keyposes as actions, roles and configurations as episode metadata.",
+        _export_args,
+        _export,
+    ),
+    "import": (
+        "read a LeRobot dataset (biroad's features) into a demonstration store",
+        "Import a LeRobot v3.0 dataset with biroad's features into a new store that biroad's policies train on.",
+        _import_args,
+        _import,
     ),
     "tasks": ("list the registered task families", "List the registered task families.", lambda p: None, _tasks),
 }
