@@ -319,6 +319,7 @@ def _run_info(checkpoint: str) -> dict[str, Any]:
     if run_cfg.is_file():
         per_task = json.loads(run_cfg.read_text()).get("dataset", {}).get("per_task", {})
         tasks = list(dict.fromkeys(k.split("/")[0] for k in per_task)) or None
+    tasks = tasks or train.get("tasks") or None  # a checkpoint outside its run (a shipped one)
     return {
         "checkpoint": str(ckpt),
         "method": meta.get("method"),

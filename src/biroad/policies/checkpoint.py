@@ -5,10 +5,11 @@ architecture), ``model.safetensors`` (the weights) and, when training kept an EM
 ``ema.safetensors``; the trainer adds its own files beside them (``biroad.train.checkpoint``). A run folder
 points at its checkpoints with ``best.json`` and ``last.json``.
 
-``load_policy(path)`` rebuilds the saved architecture and loads the weights strictly: a missing or
-unexpected weight, a shape mismatch or an unknown config field is refused with a message.
-``load_policy(path, inference={"flow_steps": 10})`` also sets inference-time fields (only those the policy
-registers as such); ``load_config(path, inference=...)`` gives the same config without reading weights.
+``path`` may also be ``pretrained:NAME`` (``biroad.policies.pretrained``). ``load_policy(path)`` rebuilds the saved
+architecture and loads the weights strictly: a missing or unexpected weight, a shape mismatch or an unknown config
+field is refused with a message. ``load_policy(path, inference={"flow_steps": 10})`` also sets inference-time fields
+(only those the policy registers as such); ``load_config(path, inference=...)`` gives the same config without
+reading weights.
 """
 
 from __future__ import annotations
@@ -52,7 +53,12 @@ def save_policy(folder: str | Path, policy: Policy, *, ema: torch.nn.Module | No
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint folder from a folder, a run folder (its best, else last) or a pointer file."""
+    """A checkpoint folder from a folder, a run folder (its best, else last), a pointer file or
+    ``pretrained:NAME`` (a shipped checkpoint, its files checked against the manifest)."""
+    if str(path).startswith("pretrained:"):
+        from biroad.policies.pretrained import resolve_pretrained
+
+        return resolve_pretrained(str(path))
     path = Path(path)
     if (path / POLICY_FILE).is_file():
         return path
