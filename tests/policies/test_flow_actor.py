@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 import pytest
 import torch
@@ -37,7 +39,12 @@ def test_every_policy_and_preset_trains_and_predicts(name, preset, biroad):
     torch.testing.assert_close(out, again)  # seeded inference is deterministic
 
 
-@pytest.mark.parametrize("name", list_policies())
+def _flow_policies_with_biroad() -> list[str]:
+    """The registered policies that sample a flow (``flow_noise``) and take BiRoAD (``biroad``)."""
+    return [n for n in list_policies() if {"biroad", "flow_noise"} <= {f.name for f in fields(get_policy(n).config)}]
+
+
+@pytest.mark.parametrize("name", _flow_policies_with_biroad())
 @pytest.mark.parametrize("biroad", [None, "biroad"])
 def test_loss_and_predict_equal_the_two_calls(name, biroad):
     """Validation's one call gives exactly the loss and the keyposes of ``compute_loss`` then ``predict``, with the

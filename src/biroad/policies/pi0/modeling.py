@@ -34,13 +34,12 @@ from torch import nn
 
 from biroad.nn import BiRoAD, PairedMLP, load_weights
 from biroad.policies.base import Policy, register_policy
-from biroad.policies.common.geometry import depth_to_pcd, quat_to_6d, sixd_to_quat
+from biroad.policies.common.actions import ARM_ACTION, GRIP, POS, ROT, decode_actions, encode_keyposes, padded_bounds
+from biroad.policies.common.geometry import depth_to_pcd
 from biroad.policies.common.text import Tokenizer, build_vocab, words
 from biroad.policies.pi0.configuration import INFERENCE_FIELDS, PRESETS, TRAIN_DEFAULTS, Pi0Config
 from biroad.policies.pi0.layers import ExpertSize, MixtureTransformer, PatchViT, block_mask, posemb_sincos
 
-ARM_ACTION = 10  # per arm: xyz, 6D rotation, gripper
-POS, ROT, GRIP = slice(0, 3), slice(3, 9), slice(9, 10)
 PRETRAINED_PARTS = ("vit", "embed", "transformer")  # what a pretrained file holds: PaliGemma and the action expert
 
 
@@ -112,10 +111,9 @@ class Pi0(Policy):
     def fit_normalizer(self, stats: Mapping[str, torch.Tensor]) -> None:
         """``stats["pos_min"]``, ``stats["pos_max"]`` (3,): bounds of the training positions (padded 5%, 2 cm at
         least, as the flow actor's)."""
-        lo, hi = torch.as_tensor(stats["pos_min"]).float(), torch.as_tensor(stats["pos_max"]).float()
-        pad = torch.clamp(0.05 * (hi - lo), min=0.02)
-        self.pos_min.copy_(lo - pad)
-        self.pos_max.copy_(hi + pad)
+        lo, hi = padded_bounds(stats)
+        self.pos_min.copy_(lo)
+        self.pos_max.copy_(hi)
         self.normalizer_fitted.fill_(True)
 
     def load_pretrained(self) -> None:
@@ -127,15 +125,11 @@ class Pi0(Policy):
 
     def _encode_keyposes(self, keyposes: torch.Tensor) -> torch.Tensor:
         """Keyposes ``(..., 2, 8)`` -> actions ``(..., 2, 10)`` in the flow's space."""
-        xyz = 2.0 * (keyposes[..., :3] - self.pos_min) / (self.pos_max - self.pos_min) - 1.0
-        grip = torch.where(keyposes[..., 7:8] > 0.5, 1.0, -1.0)
-        return torch.cat([xyz, quat_to_6d(keyposes[..., 3:7]), grip], dim=-1)
+        return encode_keyposes(keyposes, self.pos_min, self.pos_max)
 
     def _decode_actions(self, actions: torch.Tensor) -> torch.Tensor:
         """Actions ``(..., 2, 10)`` -> keyposes ``(..., 2, 8)``."""
-        xyz = (actions[..., POS] + 1.0) / 2.0 * (self.pos_max - self.pos_min) + self.pos_min
-        grip = (actions[..., GRIP] > 0).float()
-        return torch.cat([xyz, sixd_to_quat(actions[..., ROT]), grip], dim=-1)
+        return decode_actions(actions, self.pos_min, self.pos_max)
 
     # -- the prefix (once per observation) ------------------------------------------------------------
 
