@@ -55,7 +55,7 @@ def test_dp3_learns_a_batch_of_chunks():
     batch = synthetic_batch(policy, b=4)
     opt = torch.optim.AdamW(policy.parameters(), lr=3e-3)
     losses = []
-    for step in range(300):
+    for step in range(150):
         loss, _ = policy.compute_loss({**batch, "generator": torch.Generator().manual_seed(step)})
         losses.append(loss.item())
         opt.zero_grad()

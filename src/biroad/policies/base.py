@@ -269,7 +269,7 @@ def register_policy(
 
 
 def _load_builtin() -> None:
-    from biroad.policies import act, dp3, flow_actor, pi0  # noqa: F401  (registers)
+    from biroad.policies import act, dp3, flow_actor, peract2, pi0  # noqa: F401  (registers)
 
 
 def list_policies() -> list[str]:

@@ -1,0 +1,124 @@
+"""Configuration and presets of the PerAct2-style baseline (a voxel Perceiver with one latent half per arm)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from biroad.constants import DEFAULT_CAMERAS, DEFAULT_IMAGE_SIZE, DEFAULT_NHIST
+from biroad.policies.base import TrainDefaults
+
+
+@dataclass(frozen=True)
+class PerAct2Config:
+    """Every field of the architecture; saved with each checkpoint and used to rebuild it."""
+
+    # observation interface
+    cameras: tuple[str, ...] = DEFAULT_CAMERAS  # their RGB-D makes the voxel grid
+    image_size: int = DEFAULT_IMAGE_SIZE
+    nhist: int = DEFAULT_NHIST  # proprioception history, tiled onto the voxel tokens
+    instructions: tuple[str, ...] = ()  # the instruction tokens' vocabulary (set by training)
+    action_horizon: int = 1  # the next keypose (PerAct2 predicts one); no other value
+
+    # the voxel grid over the workspace bounds: per voxel mean xyz, mean rgb, occupancy, its index (10 channels)
+    grid: int = 100  # voxels per side (PerAct2: 100^3)
+    pcd_stride: int = 1  # every pcd_stride-th pixel of each camera goes into the grid
+    voxel_dim: int = 64  # channels of the full-resolution features
+    voxel_kernel: int = 3  # the first convolution's kernel (PerAct: 3)
+    patch: int = 5  # 3D patch side: (grid / patch)^3 voxel tokens (PerAct: 5)
+
+    # the Perceiver: latents split into one half per arm (self-attention within each half, then over all)
+    input_dim: int = 128  # voxel and instruction tokens
+    latents: int = 2048
+    latent_dim: int = 512
+    depth: int = 6
+    heads: int = 8
+    dropout: float = 0.1
+
+    # the heads: per arm a heat-map over the voxels (translation), rotation bins per Euler angle, the gripper
+    rotation_bins: int = 72  # 5 degrees (PerAct)
+    head_dim: int = 256
+
+    # SE(3) augmentation while training (PerAct): the scene, the proprioception and the targets moved together by
+    # a translation of up to ``aug_translation`` (m, per axis) and a turn of up to ``aug_yaw`` (degrees) about the
+    # vertical through the workspace centre; a sample whose moved targets would leave the grid is left as it is
+    aug_translation: float = 0.125
+    aug_yaw: float = 45.0
+
+    def __post_init__(self) -> None:
+        if self.action_horizon != 1:
+            raise ValueError(
+                f"PerAct2 predicts the next keypose only: action_horizon must be 1, got {self.action_horizon}"
+            )
+        if self.grid % self.patch:
+            raise ValueError(f"grid ({self.grid}) must be a multiple of patch ({self.patch})")
+        if self.latents % 2:
+            raise ValueError(f"latents ({self.latents}) must be even: one half per arm")
+        if self.latent_dim % self.heads or self.input_dim % self.heads:
+            raise ValueError(f"latent_dim and input_dim must be multiples of heads ({self.heads})")
+        if self.image_size % self.pcd_stride:
+            raise ValueError(f"image_size {self.image_size} must be divisible by pcd_stride {self.pcd_stride}")
+
+    def label_name(self) -> str:
+        return "PerAct2"
+
+    def replace(self, **changes: Any) -> PerAct2Config:
+        return dataclasses.replace(self, **changes)
+
+
+def _preset(base: dict[str, Any]):
+    def make(**overrides: Any) -> PerAct2Config:
+        return PerAct2Config(**{**base, **overrides})
+
+    return make
+
+
+# ``paper``: PerAct2's (100^3, 2048 x 512 latents, depth 6); ``cpu``: a 40^3 grid and a small Perceiver, per task
+# within minutes on 2 cores; ``debug``: tests.
+PRESETS = {
+    "debug": _preset(
+        {
+            "image_size": 32,
+            "grid": 8,
+            "pcd_stride": 2,
+            "voxel_dim": 4,
+            "voxel_kernel": 1,
+            "patch": 4,
+            "input_dim": 8,
+            "latents": 4,
+            "latent_dim": 8,
+            "depth": 1,
+            "heads": 2,
+            "rotation_bins": 8,
+            "head_dim": 8,
+        }
+    ),
+    "cpu": _preset(
+        {
+            "grid": 40,
+            "pcd_stride": 2,
+            "voxel_dim": 16,
+            "voxel_kernel": 1,  # a pointwise first layer: a 3^3 one at 40^3 costs most of the step
+            "patch": 4,
+            "input_dim": 64,
+            "latents": 64,
+            "latent_dim": 128,
+            "depth": 2,
+            "heads": 4,
+            "head_dim": 128,
+            "aug_translation": 0.05,  # the suite's workspace is a table's end, smaller than RLBench's
+            "aug_yaw": 15.0,
+        }
+    ),
+    "paper": _preset({}),
+}
+
+INFERENCE_FIELDS: tuple[str, ...] = ()
+
+# ``paper``: PerAct2's recipe (LAMB at 5e-4 there; AdamW here, batch 16 across its GPUs); ``cpu``: per task, short.
+TRAIN_DEFAULTS: dict[str, TrainDefaults] = {
+    "debug": TrainDefaults(lr=1e-3, batch_size=4, steps=4),
+    "cpu": TrainDefaults(lr=5e-4, batch_size=16, steps=1000, warmup_steps=100),
+    "paper": TrainDefaults(lr=5e-4, batch_size=16, steps=100_000, warmup_steps=3000),
+}

@@ -1,0 +1,265 @@
+"""A PerAct2-style policy (Grotz et al., 2024; PerAct, Shridhar et al., 2022) as a keypose baseline.
+
+Architecture::
+
+    voxels      the cameras' RGB-D -> world points -> a grid^3 voxel grid over the workspace bounds, per voxel:
+                mean xyz (normalised), mean rgb, occupancy, its own index (10 channels)
+    tokens      Conv3d (voxel_kernel) -> full-resolution features; Conv3d (patch, stride patch) -> (grid/patch)^3
+                voxel tokens + a learned 3D position; the proprioception embedded and tiled onto every token;
+                instruction tokens (learned word embeddings)
+    Perceiver   latents (one half per arm) cross-attend to the tokens; each layer: self-attention within each
+                half, then over all latents; the tokens cross-attend back to the latents
+    heads       per arm: a heat-map over the voxels (the translation: upsampled tokens joined with the
+                full-resolution features); from the dense features' max and the arm's latent half: Euler-angle
+                bins (x, y, z) and the gripper; cross-entropy on each; argmax at inference
+    SE(3) aug   while training, the scene, the proprioception and the targets moved together (PerAct)
+
+Adapted to the suite (docs/policies.md): the grid spans the workspace bounds fitted from the training keyposes;
+a bimanual keypose is both arms' heads; collision-avoidance flags are not predicted (the suite's executor plans
+straight lines); the proprioception history is tiled, not only the current gripper state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import roma
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from biroad.policies.base import Policy, register_policy
+from biroad.policies.common.actions import ARM_ACTION, encode_keyposes, normalise_xyz, padded_bounds
+from biroad.policies.common.geometry import depth_to_pcd
+from biroad.policies.common.text import Tokenizer, build_vocab, words
+from biroad.policies.peract2.configuration import INFERENCE_FIELDS, PRESETS, TRAIN_DEFAULTS, PerAct2Config
+
+VOXEL_CHANNELS = 10  # mean xyz, mean rgb, occupancy, voxel index
+
+
+class Attention(nn.Module):
+    """Pre-norm attention (self or cross, with its own key width) and a feed-forward, both residual."""
+
+    def __init__(self, dim: int, heads: int, dropout: float, kv_dim: int | None = None) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(dim)
+        self.kv_norm = nn.LayerNorm(kv_dim) if kv_dim else None
+        self.attn = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True, kdim=kv_dim, vdim=kv_dim)
+        self.ff = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, 4 * dim), nn.GELU(), nn.Linear(4 * dim, dim))
+
+    def forward(self, x: torch.Tensor, ctx: torch.Tensor | None = None, mask: torch.Tensor | None = None):
+        q = self.norm(x)
+        kv = q if ctx is None else self.kv_norm(ctx)
+        x = x + self.attn(q, kv, kv, attn_mask=mask, need_weights=False)[0]
+        return x + self.ff(x)
+
+
+def euler_bins(quat_xyzw: torch.Tensor, bins: int) -> torch.Tensor:
+    """The bin ``(..., 3)`` of each of the quaternions' Euler angles (xyz, in [-pi, pi))."""
+    angles = roma.unitquat_to_euler("xyz", roma.quat_normalize(quat_xyzw))
+    return (torch.floor((angles + math.pi) / (2 * math.pi) * bins).long()) % bins
+
+
+def bins_to_quat(idx: torch.Tensor, bins: int) -> torch.Tensor:
+    """Unit quaternions (xyzw, w >= 0) of Euler-angle bins ``(..., 3)`` (each bin's centre)."""
+    angles = (idx.float() + 0.5) * (2 * math.pi / bins) - math.pi
+    q = roma.euler_to_unitquat("xyz", angles)
+    return torch.where(q[..., 3:] < 0, -q, q)
+
+
+class PerAct2(Policy):
+    """See the module docstring."""
+
+    def __init__(self, config: PerAct2Config) -> None:
+        super().__init__(config)
+        cfg = config
+        g = cfg.grid // cfg.patch
+        self.voxel_conv = nn.Sequential(
+            nn.Conv3d(VOXEL_CHANNELS, cfg.voxel_dim, cfg.voxel_kernel, padding=cfg.voxel_kernel // 2), nn.GELU()
+        )
+        self.patchify = nn.Conv3d(cfg.voxel_dim, cfg.input_dim, cfg.patch, stride=cfg.patch)
+        self.token_pos = nn.Parameter(torch.randn(g**3, cfg.input_dim) * 0.02)
+        self.proprio = nn.Linear(cfg.nhist * 2 * ARM_ACTION, cfg.input_dim)
+        self.fuse = nn.Linear(2 * cfg.input_dim, cfg.input_dim)  # a token and the tiled proprioception
+        vocab = build_vocab(cfg.instructions or ("",))
+        self.tokenizer = Tokenizer(vocab, max([len(words(s)) for s in cfg.instructions] + [1]))
+        self.word_embed = nn.Embedding(len(vocab), cfg.input_dim)
+        self.word_pos = nn.Parameter(torch.randn(self.tokenizer.max_len, cfg.input_dim) * 0.02)
+        self.latent = nn.Parameter(torch.randn(cfg.latents, cfg.latent_dim) * 0.02)
+        self.arm_embed = nn.Parameter(torch.zeros(2, cfg.latent_dim))  # which half is which arm's
+        self.encode_cross = Attention(cfg.latent_dim, 1, cfg.dropout, kv_dim=cfg.input_dim)
+        self.within = nn.ModuleList(Attention(cfg.latent_dim, cfg.heads, cfg.dropout) for _ in range(cfg.depth))
+        self.across = nn.ModuleList(Attention(cfg.latent_dim, cfg.heads, cfg.dropout) for _ in range(cfg.depth))
+        self.decode_cross = Attention(cfg.input_dim, 1, cfg.dropout, kv_dim=cfg.latent_dim)
+        self.upsample = nn.ConvTranspose3d(cfg.input_dim, cfg.voxel_dim, cfg.patch, stride=cfg.patch)
+        self.dense = nn.Sequential(nn.Conv3d(2 * cfg.voxel_dim, cfg.voxel_dim, 1), nn.GELU())
+        self.heatmap = nn.Conv3d(cfg.voxel_dim, 2, 1)  # one translation heat-map per arm
+        head_in, head_out = cfg.voxel_dim + cfg.latent_dim, 3 * cfg.rotation_bins + 2
+        self.arm_heads = nn.ModuleList(
+            nn.Sequential(nn.Linear(head_in, cfg.head_dim), nn.GELU(), nn.Linear(cfg.head_dim, head_out))
+            for _ in range(2)
+        )
+        half = cfg.latents // 2
+        arm = torch.arange(cfg.latents) // half
+        self.register_buffer("within_mask", arm[:, None] != arm[None, :], persistent=False)  # True: blocked
+        self.register_buffer("pos_min", torch.full((3,), -1.0))
+        self.register_buffer("pos_max", torch.full((3,), 1.0))
+        self.register_buffer("normalizer_fitted", torch.zeros((), dtype=torch.bool))
+
+    def fit_normalizer(self, stats: Mapping[str, torch.Tensor]) -> None:
+        lo, hi = padded_bounds(stats)
+        self.pos_min.copy_(lo)
+        self.pos_max.copy_(hi)
+        self.normalizer_fitted.fill_(True)
+
+    # -- the voxel grid ---------------------------------------------------------------------------------------
+
+    def scene_points(self, obs: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """World points ``(B, N, 3)`` and their colours ``(B, N, 3)`` in [0, 1] (every ``pcd_stride``-th pixel)."""
+        s = self.config.pcd_stride
+        pcd = depth_to_pcd(obs["depth"].float(), obs["intrinsics"].float(), obs["extrinsics"].float(), s)
+        rgb = obs["rgb"][..., s // 2 :: s, s // 2 :: s].float() / 255.0
+        return pcd.permute(0, 1, 3, 4, 2).flatten(1, 3), rgb.permute(0, 1, 3, 4, 2).flatten(1, 3)
+
+    def voxelize(self, points: torch.Tensor, colours: torch.Tensor) -> torch.Tensor:
+        """The voxel grid ``(B, 10, G, G, G)`` (x, y, z axes in that order) of the points inside the bounds."""
+        g = self.config.grid
+        b = points.shape[0]
+        cell = torch.floor((points - self.pos_min) / (self.pos_max - self.pos_min) * g).long()
+        inside = ((cell >= 0) & (cell < g)).all(-1)
+        flat = (cell[..., 0] * g + cell[..., 1]) * g + cell[..., 2]
+        flat = torch.where(inside, flat, torch.full_like(flat, g**3))  # a spill voxel, dropped below
+        feats = torch.cat(
+            [normalise_xyz(points, self.pos_min, self.pos_max), colours, torch.ones_like(points[..., :1])], -1
+        )
+        sums = feats.new_zeros(b, g**3 + 1, 7).scatter_add_(1, flat[..., None].expand(-1, -1, 7), feats)[:, : g**3]
+        count = sums[..., 6:7]
+        mean = sums[..., :6] / count.clamp(min=1.0)
+        axis = (torch.arange(g, device=points.device, dtype=torch.float32) + 0.5) / g * 2 - 1
+        index = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), dim=-1).reshape(1, g**3, 3)
+        grid = torch.cat([mean, (count > 0).float(), index.expand(b, -1, -1)], dim=-1)  # (B, G^3, 10)
+        return grid.transpose(1, 2).reshape(b, VOXEL_CHANNELS, g, g, g)
+
+    def voxel_of(self, xyz: torch.Tensor) -> torch.Tensor:
+        """Flat voxel indices of world positions ``(..., 3)`` (clamped into the grid)."""
+        g = self.config.grid
+        cell = torch.floor((xyz - self.pos_min) / (self.pos_max - self.pos_min) * g).long().clamp(0, g - 1)
+        return (cell[..., 0] * g + cell[..., 1]) * g + cell[..., 2]
+
+    def voxel_centre(self, flat: torch.Tensor) -> torch.Tensor:
+        g = self.config.grid
+        cell = torch.stack([flat // (g * g), (flat // g) % g, flat % g], dim=-1).float()
+        return self.pos_min + (cell + 0.5) / g * (self.pos_max - self.pos_min)
+
+    # -- SE(3) augmentation -----------------------------------------------------------------------------------
+
+    def _augment(self, points, proprio, target, gen):
+        """Move the scene, the proprioception and the targets by one random yaw and translation per sample
+        (about the workspace centre); a sample whose targets would leave the bounds keeps its pose."""
+        cfg = self.config
+        b, device = points.shape[0], points.device
+        yaw = (torch.rand(b, generator=gen, device=device) * 2 - 1) * math.radians(cfg.aug_yaw)
+        shift = (torch.rand(b, 3, generator=gen, device=device) * 2 - 1) * cfg.aug_translation
+        centre = (self.pos_min + self.pos_max) / 2
+        rot = roma.rotvec_to_rotmat(F.pad(yaw[:, None], (2, 0)))  # (B, 3, 3) about z
+        quat = roma.rotmat_to_unitquat(rot)
+
+        def move(p, extra_dims):
+            r = rot.view(b, *([1] * extra_dims), 3, 3)
+            return (r @ (p - centre)[..., None])[..., 0] + centre + shift.view(b, *([1] * extra_dims), 3)
+
+        def turn(q, extra_dims):
+            return roma.quat_product(quat.view(b, *([1] * extra_dims), 4).expand_as(q), q)
+
+        new_target = torch.cat([move(target[..., :3], 2), turn(target[..., 3:7], 2), target[..., 7:]], -1)
+        ok = ((new_target[..., :3] >= self.pos_min) & (new_target[..., :3] <= self.pos_max)).flatten(1).all(1)
+        new_proprio = torch.cat([move(proprio[..., :3], 2), turn(proprio[..., 3:7], 2), proprio[..., 7:]], -1)
+        keep = ok.view(b, 1, 1, 1)
+        return (
+            torch.where(ok.view(b, 1, 1), move(points, 1), points),
+            torch.where(keep, new_proprio, proprio),
+            torch.where(keep, new_target, target),
+        )
+
+    # -- the network ------------------------------------------------------------------------------------------
+
+    def forward_heads(self, obs: Mapping[str, Any], points, colours, proprio) -> tuple[torch.Tensor, torch.Tensor]:
+        """Heat-map logits ``(B, 2, G^3)`` and per arm rotation and gripper logits ``(B, 2, 3 * bins + 2)``."""
+        if not bool(self.normalizer_fitted):
+            raise RuntimeError("the policy's workspace normaliser is not set: call fit_normalizer (training does)")
+        cfg = self.config
+        b = points.shape[0]
+        full = self.voxel_conv(self.voxelize(points, colours))  # (B, C0, G, G, G)
+        patches = self.patchify(full)  # (B, D, g, g, g)
+        g = patches.shape[-1]
+        tokens = patches.flatten(2).transpose(1, 2) + self.token_pos  # (B, g^3, D)
+        state = self.proprio(encode_keyposes(proprio, self.pos_min, self.pos_max).flatten(1))
+        tokens = self.fuse(torch.cat([tokens, state[:, None].expand_as(tokens)], dim=-1))
+        ids, pad = self.tokenizer(list(obs["instruction"]), device=points.device)
+        words_ = self.word_embed(ids) + self.word_pos[: ids.shape[1]]
+        inputs = torch.cat([tokens, words_], dim=1)
+        half = cfg.latents // 2
+        latents = (self.latent + self.arm_embed.repeat_interleave(half, dim=0)).expand(b, -1, -1)
+        key_pad = torch.cat([pad.new_zeros(b, tokens.shape[1]), pad], dim=1)
+        latents = self.encode_cross(latents, inputs, mask=_pad_mask(key_pad, latents.shape[1], 1))
+        for within, across in zip(self.within, self.across, strict=True):
+            latents = across(within(latents, mask=self.within_mask))
+        tokens = self.decode_cross(tokens, latents)
+        up = self.upsample(tokens.transpose(1, 2).reshape(b, cfg.input_dim, g, g, g))  # (B, C0, G, G, G)
+        dense = self.dense(torch.cat([up, full], dim=1))
+        heat = self.heatmap(dense).flatten(2)  # (B, 2, G^3)
+        pooled = dense.flatten(2).amax(-1)  # (B, C0)
+        arms = latents.unflatten(1, (2, half)).mean(2)  # (B, 2, latent_dim)
+        rest = torch.stack([head(torch.cat([pooled, arms[:, a]], -1)) for a, head in enumerate(self.arm_heads)], 1)
+        return heat, rest
+
+    def _inputs(self, obs: Mapping[str, Any]):
+        points, colours = self.scene_points(obs)
+        return points, colours, obs["proprio"].float()[:, -self.config.nhist :]
+
+    # -- the contract -----------------------------------------------------------------------------------------
+
+    def compute_loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+        cfg = self.config
+        target = batch["action"][:, 0].float()  # (B, 2, 8)
+        points, colours, proprio = self._inputs(batch)
+        if self.training and (cfg.aug_translation > 0 or cfg.aug_yaw > 0):
+            points, proprio, moved = self._augment(points, proprio, target[:, None], batch.get("generator"))
+            target = moved[:, 0]
+        heat, rest = self.forward_heads(batch, points, colours, proprio)
+        nb = cfg.rotation_bins
+        trans = F.cross_entropy(heat.flatten(0, 1), self.voxel_of(target[..., :3]).flatten())
+        rot_logits = rest[..., : 3 * nb].unflatten(-1, (3, nb))  # (B, 2, 3, bins)
+        rot = F.cross_entropy(rot_logits.flatten(0, 2), euler_bins(target[..., 3:7], nb).flatten())
+        grip = F.cross_entropy(rest[..., 3 * nb :].flatten(0, 1), (target[..., 7] > 0.5).long().flatten())
+        info = {"loss/translation": trans.item(), "loss/rotation": rot.item(), "loss/gripper": grip.item()}
+        return trans + rot + grip, info
+
+    @torch.no_grad()
+    def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
+        """The next keypose ``(B, 1, 2, 8)``: each arm's most likely voxel, rotation bins and gripper state."""
+        heat, rest = self.forward_heads(obs, *self._inputs(obs))
+        nb = self.config.rotation_bins
+        xyz = self.voxel_centre(heat.argmax(-1))  # (B, 2, 3)
+        quat = bins_to_quat(rest[..., : 3 * nb].unflatten(-1, (3, nb)).argmax(-1), nb)
+        grip = rest[..., 3 * nb :].argmax(-1, keepdim=True).float()
+        return torch.cat([xyz, quat, grip], dim=-1)[:, None]
+
+
+def _pad_mask(key_pad: torch.Tensor, queries: int, heads: int) -> torch.Tensor:
+    """An attention mask ``(B * heads, queries, keys)`` blocking the padded keys."""
+    return key_pad[:, None, :].expand(-1, queries, -1).repeat_interleave(heads, dim=0)
+
+
+register_policy(
+    "peract2",
+    config=PerAct2Config,
+    presets=PRESETS,
+    display_name="PerAct2",
+    train_defaults=TRAIN_DEFAULTS,
+    inference_fields=INFERENCE_FIELDS,
+)(PerAct2)
+
+__all__ = ["PerAct2", "PerAct2Config"]

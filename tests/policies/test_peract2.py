@@ -1,0 +1,93 @@
+"""PerAct2-style: the voxel grid, the discretised actions, SE(3) augmentation, the per-arm latent halves."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import roma
+import torch
+
+from biroad.policies import make_policy
+from biroad.policies.peract2.modeling import bins_to_quat, euler_bins
+from tests.helpers import INSTRUCTIONS, fitted, synthetic_batch
+
+
+def _policy(**overrides):
+    torch.manual_seed(0)
+    return fitted(make_policy("peract2", "debug", instructions=INSTRUCTIONS, **overrides)).eval()
+
+
+def test_a_point_lands_in_its_voxel_with_its_colour():
+    policy = _policy()
+    g = policy.config.grid
+    p = torch.tensor([[[0.31, 0.12, 1.01], [0.31, 0.12, 1.01], [5.0, 5.0, 5.0]]])  # twice the same, one outside
+    colours = torch.tensor([[[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]])
+    grid = policy.voxelize(p, colours)  # (1, 10, G, G, G)
+    flat = int(policy.voxel_of(p[0, 0]))
+    cell = grid.flatten(2)[0, :, flat]
+    assert grid.flatten(2)[0, 6].sum() == 1  # one occupied voxel: the outside point is dropped
+    torch.testing.assert_close(cell[3:6], torch.tensor([0.5, 0.0, 0.5]))  # the mean colour
+    assert cell[6] == 1.0
+    centre = policy.voxel_centre(torch.tensor(flat))
+    assert ((centre - p[0, 0]).abs() <= (policy.pos_max - policy.pos_min) / g / 2 + 1e-6).all()
+
+
+def test_rotation_bins_round_trip_within_half_a_bin():
+    q = torch.nn.functional.normalize(torch.randn(500, 4, generator=torch.Generator().manual_seed(0)), dim=-1)
+    back = bins_to_quat(euler_bins(q, 72), 72)
+    angle = roma.rotvec_geodesic_distance(roma.unitquat_to_rotvec(q), roma.unitquat_to_rotvec(back))
+    assert angle.max() <= 3 * math.radians(2.5) + 1e-4  # each angle off by half a bin at most, 3 rotations
+
+
+def test_augmentation_moves_the_scene_and_the_targets_together():
+    policy = _policy(aug_translation=0.1, aug_yaw=30.0)
+    batch = synthetic_batch(policy, b=4)
+    target = batch["action"].float()
+    points = target[:, 0, :, :3].clone()  # a scene point at each arm's target
+    proprio = batch["proprio"].float()
+    moved_points, moved_proprio, moved_target = policy._augment(
+        points, proprio, target, torch.Generator().manual_seed(3)
+    )
+    torch.testing.assert_close(moved_points, moved_target[:, 0, :, :3])
+    torch.testing.assert_close(moved_proprio[:, -1], moved_target[:, 0])  # the same pose, moved alike
+    assert not torch.allclose(moved_target, target)  # something moved
+    # the distance between the arms' targets is kept (a rigid motion)
+    torch.testing.assert_close(
+        (moved_target[:, 0, 0, :3] - moved_target[:, 0, 1, :3]).norm(dim=-1),
+        (target[:, 0, 0, :3] - target[:, 0, 1, :3]).norm(dim=-1),
+    )
+    still = _policy(aug_translation=0.0, aug_yaw=0.0)
+    same = still._augment(points, proprio, target, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(same[2], target)
+
+
+def test_each_arms_latents_attend_within_their_half_first():
+    policy = make_policy("peract2", "debug", instructions=INSTRUCTIONS, latents=6)
+    mask = policy.within_mask
+    assert mask.shape == (6, 6)
+    assert not mask[:3, :3].any() and not mask[3:, 3:].any() and mask[:3, 3:].all() and mask[3:, :3].all()
+    with pytest.raises(ValueError, match="even"):
+        make_policy("peract2", "debug", latents=5)
+    with pytest.raises(ValueError, match="action_horizon must be 1"):
+        make_policy("peract2", "debug", action_horizon=2)
+
+
+@pytest.mark.slow
+def test_peract2_learns_a_batch():
+    torch.manual_seed(0)
+    policy = fitted(make_policy("peract2", "debug", instructions=INSTRUCTIONS, dropout=0.0, aug_yaw=0.0,
+                                aug_translation=0.0)).train()  # fmt: skip
+    batch = {**synthetic_batch(policy, b=4), "generator": None}
+    opt = torch.optim.AdamW(policy.parameters(), lr=3e-3)
+    first = None
+    for _ in range(150):
+        loss, _ = policy.compute_loss(batch)
+        first = first if first is not None else loss.item()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.3 * first, (first, loss.item())
+    policy.eval()
+    pred = policy.predict(batch)[:, 0]
+    assert torch.equal(pred[..., 7], batch["action"][:, 0, :, 7])  # the gripper states it was taught
