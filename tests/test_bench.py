@@ -153,3 +153,37 @@ def test_an_experiment_with_a_shared_pool_trains_other_policies_on_the_same_epis
     seeds = lambda r: [e["seed"] for e in r.episodes]  # noqa: E731
     owner = Results.load(tmp_path / "tiny" / "results.json")
     assert {seeds(r) == seeds(owner.records[0]) for r in res.records if r.role_config == "base"} == {True}
+
+
+@pytest.mark.slow
+def test_main_shares_the_runs_of_their_home_and_trains_per_task_methods_per_family(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from biroad.bench import PERACT2
+
+    two = ("handover", "pick_up_plate")
+    flow = Experiment(**{**TINY, "methods": (FLOW,), "tasks": two})
+    monkeypatch.setitem(EXPERIMENTS, "tiny", flow)
+    run_experiment(flow, tmp_path, workers=1, progress=False)
+    flow_ckpts = tmp_path / "tiny" / "runs" / "3dfa-2_1" / "checkpoints"
+    before = {p: p.stat().st_mtime_ns for p in flow_ckpts.rglob("*") if p.is_file()}
+    main = Experiment(**{**TINY, "name": "tiny-main", "methods": (PERACT2, replace(FLOW, home="tiny")), "pool": "tiny",
+                         "tasks": two})  # fmt: skip
+    res = run_experiment(main, tmp_path, workers=1, progress=False)
+    assert res.methods() == ["PerAct2", "3DFA"]
+    assert sorted(p.name for p in (tmp_path / "tiny-main" / "runs").iterdir()) == [
+        "peract2-2_1-handover",
+        "peract2-2_1-pick_up_plate",
+    ]  # 3DFA's run is its home's, not trained again
+    assert {p: p.stat().st_mtime_ns for p in flow_ckpts.rglob("*") if p.is_file()} == before
+    for task in two:
+        config = json.loads((tmp_path / "tiny-main" / "runs" / f"peract2-2_1-{task}" / "config.json").read_text())
+        assert config["train"]["tasks"] == [task]
+        (rec,) = [r for r in res.records if (r.method, r.task, r.role_config) == ("PerAct2", task, "base")]
+        assert f"peract2-2_1-{task}" in rec.meta["checkpoint"]
+    assert {"3dfa-2_1" in r.meta["checkpoint"] for r in res.records if r.method == "3DFA"} == {True}
+    # a home run trained with other settings is refused, not resumed
+    other = Experiment(**{**TINY, "name": "tiny-other", "methods": (replace(FLOW, home="tiny"),), "pool": "tiny",
+                          "tasks": two, "val_every": 1})  # fmt: skip
+    with pytest.raises(ValueError, match=r"trained with other settings \(ckpt_every=2, val_every=2\)"):
+        run_experiment(other, tmp_path, workers=1, progress=False)

@@ -26,6 +26,7 @@ Adding a seed later keeps every run already there.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -42,12 +43,18 @@ __all__ = ["EXPERIMENTS", "Experiment", "MethodSpec", "run_experiment"]
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """One method of an experiment: a policy with overrides and data options."""
+    """One method of an experiment: a policy with overrides and data options.
+
+    ``home``: the experiment whose ``runs/`` and ``eval/`` hold this method's runs (the same run, trained and
+    evaluated once for both experiments); ``per_task``: one model per task family, each trained and evaluated on
+    its family alone (PerAct2's protocol), one method in the tables."""
 
     policy: str = "flow_actor"
     overrides: dict[str, Any] = field(default_factory=dict)
     augment: str | None = None
     oversample: bool = False
+    home: str | None = None
+    per_task: bool = False
 
 
 @dataclass(frozen=True)
@@ -81,6 +88,9 @@ FLOW = MethodSpec()
 FLOW_BIROAD = MethodSpec(overrides={"biroad": "biroad", "biroad_placement": "full", "biroad_mode": "residual"})
 PI0 = MethodSpec(policy="pi0")
 PI0_BIROAD = MethodSpec(policy="pi0", overrides={"biroad": "biroad"})  # the suffix's last layer and the head
+DP3 = MethodSpec(policy="dp3")
+ACT = MethodSpec(policy="act")
+PERACT2 = MethodSpec(policy="peract2", per_task=True)  # "trained separately for each task" (the paper)
 
 EXPERIMENTS: dict[str, Experiment] = {
     "quick": Experiment(
@@ -149,6 +159,25 @@ EXPERIMENTS: dict[str, Experiment] = {
         push_scale=PUSH,
         compositions=("50_50", "95_5"),
     ),
+    "main": Experiment(
+        name="main",
+        description="the paper's Table 1: DP3, ACT, PerAct2 (one model per family), π0-arch. ± BiRoAD and 3DFA ± "
+        "BiRoAD at 50:50 and 95:5 on every family, cpu preset, on main-flow's pool and held-out episodes; the π0 "
+        "and 3DFA rows are main-pi0's and main-flow's runs (trained once for both)",
+        methods=(
+            DP3,
+            ACT,
+            PERACT2,
+            replace(PI0, home="main-pi0"),
+            replace(PI0_BIROAD, home="main-pi0"),
+            replace(FLOW, home="main-flow"),
+            replace(FLOW_BIROAD, home="main-flow"),
+        ),
+        pool="main-flow",
+        perturb=RECOVERY,
+        push_scale=PUSH,
+        compositions=("50_50", "95_5"),
+    ),
 }
 
 
@@ -172,6 +201,24 @@ def _seed_note(seed: int, seeds: tuple[int, ...]) -> str:
 def _done_steps(run_dir: Path) -> int:
     last = run_dir / "last.json"
     return json.loads(last.read_text())["step"] if last.is_file() else 0
+
+
+def _check_same_run(run_dir: Path, cfg: Any) -> None:
+    """Refuse to resume or reuse a run folder that another training configuration made (a shared ``home``)."""
+    path = run_dir / "config.json"
+    if not path.is_file():
+        return
+    saved = json.loads(path.read_text()).get("train", {})
+    want = json.loads(json.dumps(dataclasses.asdict(cfg.resolved()), default=list))
+    skip = {"out", "progress"}
+    diff = sorted(k for k in want if k not in skip and k in saved and saved[k] != want[k])
+    if diff:
+        theirs = ", ".join(f"{k}={saved[k]!r}" for k in diff)
+        raise ValueError(
+            f"{run_dir} was trained with other settings ({theirs}); this experiment asks for "
+            + ", ".join(f"{k}={want[k]!r}" for k in diff)
+            + ": run it under another --root, or give the same settings"
+        )
 
 
 def _train_job(cfg: Any, threads: int) -> float:
@@ -277,9 +324,12 @@ def run_experiment(
             f"{err}. The pool under {data} no longer matches this code or these tasks: run the experiment under "
             "another results folder (--root NEW); the runs and results already under this one stay as they are"
         ) from err
-    plans = []  # (label, key, composition, seed, run folder, training config)
+    plans = []  # (label, key, composition, seed, run folder, training config, eval folder, eval tasks)
     # a composition's methods of one seed next to each other: trained side by side, they share the machine alike
     for comp, seed, spec in ((c, s, m) for c in exp.compositions for s in seeds for m in exp.methods):
+        home = Path(root) / (spec.home or exp.name)
+        if spec.home and spec.home not in EXPERIMENTS:
+            raise KeyError(f"method home {spec.home!r} is not an experiment; known: {', '.join(EXPERIMENTS)}")
         tcfg = TrainConfig(
             data=str(store_path(data, "train")),
             val=str(store_path(data, "val")),
@@ -301,42 +351,44 @@ def run_experiment(
         label = method_label(spec.policy, get_policy(spec.policy).make_config(exp.preset, **spec.overrides), tcfg)
         # the experiment's own seed keeps the folder it always had, so adding seeds reuses its runs
         key = f"{_slug(label)}-{comp}" + ("" if seed == exp.seed else f"-seed{seed}")
-        run_dir = folder / "runs" / key
-        plans.append((label, key, comp, seed, run_dir, replace(tcfg, out=str(run_dir))))
+        for part in tasks if spec.per_task else (None,):  # per task: one run per family, "<key>-<task>"
+            k = key if part is None else f"{key}-{part}"
+            run_dir = home / "runs" / k
+            run_cfg = replace(tcfg, out=str(run_dir), tasks=tasks if part is None else (part,))
+            _check_same_run(run_dir, run_cfg)
+            plans.append((label, k, comp, seed, run_dir, run_cfg, home / "eval" / k, run_cfg.tasks))
     todo = []
     for plan in plans:
-        label, _, comp, seed, run_dir, tcfg = plan
+        label, key, comp, seed, run_dir, tcfg = plan[:6]
         total = tcfg.resolved().steps
         if _done_steps(run_dir) < total:
-            say(f"-- train {label} at {comp}{_seed_note(seed, seeds)} ({total} steps, {exp.preset} preset)")
-            todo.append(plan)
+            what = label if tcfg.tasks == tasks else f"{label} on {', '.join(tcfg.tasks)}"
+            say(f"-- train {what} at {comp}{_seed_note(seed, seeds)} ({total} steps, {exp.preset} preset)")
+            todo.append(plan[:6])
     if jobs > 1 and len(todo) > 1:
         _train_side_by_side(todo, jobs, timings, save_timings, say)
     else:
         for _, key, _, _, run_dir, tcfg in todo:
             timed(f"train/{key}", lambda tcfg=tcfg, run_dir=run_dir: train(tcfg, resume=_done_steps(run_dir) > 0))
     combined = Results(tasks=list(tasks))
-    for label, key, comp, seed, run_dir, _ in plans:
+    for label, key, comp, seed, run_dir, _, eval_dir, eval_tasks in plans:
         resolve_checkpoint(run_dir)
-        say(f"-- evaluate {label} at {comp}{_seed_note(seed, seeds)} ({n_eval} + {n_eval} episodes per family)")
-        res = timed(
-            f"eval/{key}",
-            lambda run_dir=run_dir, key=key, label=label, comp=comp, seed=seed: evaluate(
-                EvalConfig(
-                    checkpoint=str(run_dir),
-                    out=str(folder / "eval" / key),
-                    tasks=tasks,
-                    episodes=n_eval,
-                    workers=workers,
-                    method=label,
-                    composition=comp,
-                    train_seed=seed,
-                    progress=progress,
-                    backend=backend,
-                    ray_address=ray_address,
-                )
-            ),
+        where = "per family" if eval_tasks == tasks else f"of {', '.join(eval_tasks)}"
+        say(f"-- evaluate {label} at {comp}{_seed_note(seed, seeds)} ({n_eval} + {n_eval} episodes {where})")
+        ecfg = EvalConfig(
+            checkpoint=str(run_dir),
+            out=str(eval_dir),
+            tasks=eval_tasks,
+            episodes=n_eval,
+            workers=workers,
+            method=label,
+            composition=comp,
+            train_seed=seed,
+            progress=progress,
+            backend=backend,
+            ray_address=ray_address,
         )
+        res = timed(f"eval/{key}", lambda ecfg=ecfg: evaluate(ecfg))
         for rec in res.records:
             combined.add(
                 rec.method,
