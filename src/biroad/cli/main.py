@@ -309,6 +309,23 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _analyze(args: argparse.Namespace) -> int:
+    import json
+
+    from biroad.eval.branches import analyze_branches, branch_tables
+
+    analyses = [
+        analyze_branches(run, args.data, tasks=args.tasks, batch_size=args.batch_size) for run in args.checkpoints
+    ]
+    print(branch_tables(analyses))
+    if args.out:
+        from biroad._io import atomic_write_text
+
+        atomic_write_text(args.out, json.dumps([a.to_json() for a in analyses], indent=1) + "\n")
+        print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
 def _export(args: argparse.Namespace) -> int:
     from biroad.data.lerobot import export_lerobot
 
@@ -567,6 +584,15 @@ def _serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", nargs="*", metavar="FIELD=VALUE", help=INFERENCE_HELP)
 
 
+def _analyze_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("what", choices=["branches"], help="branches: BiRoAD's branch probes and activation ratios")
+    p.add_argument("checkpoints", nargs="+", help="run or checkpoint folders of policies with BiRoAD")
+    p.add_argument("--data", required=True, help="a held-out store (e.g. DIR/val.zarr)")
+    p.add_argument("--tasks", nargs="+", default=None, help="default: every task of the store")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--out", default=None, help="also write the analyses as JSON here")
+
+
 def _export_args(p: argparse.ArgumentParser) -> None:
     from biroad.data import lerobot
 
@@ -675,6 +701,13 @@ COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None], C
         "Serve a policy to robots and other simulators: msgpack observations in, {'actions': (K, 2, 8)} out.",
         _serve_args,
         _serve,
+    ),
+    "analyze": (
+        "what BiRoAD's branches carry: linear role probes and activation ratios (the supplementary's analysis)",
+        "Predict every row of a held-out store and probe the projected symmetric and antisymmetric features of each "
+        "BiRoAD module for each arm's role; print alpha_S and alpha_A per role configuration.",
+        _analyze_args,
+        _analyze,
     ),
     "export": (
         "export a demonstration store as a LeRobot dataset (v3.0: parquet, one video per camera)",

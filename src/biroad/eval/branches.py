@@ -1,0 +1,231 @@
+"""What BiRoAD's two branches carry (the supplementary's branch analysis): linear probes and activation ratios.
+
+For a trained policy with BiRoAD modules, every row of a held-out store is predicted once while forward hooks
+record, per module and per row, the module input ``f`` and the two projected branch updates, ``W_S z_S`` (the same
+for both arms) and ``W_A z_A`` (added to the left arm, subtracted from the right), averaged over the module's
+calls (denoising steps, stages, tokens). Then:
+
+* **Activation ratios** per role configuration: ``alpha_S = mean ||W_S z_S|| / mean ||f||`` and ``alpha_A = mean
+  ||W_A z_A|| / mean ||f||`` over its rows (``biroad.nn.activation_ratios``), averaged over the modules.
+* **Linear probes**, one per task family and branch: logistic regression from an arm's projected feature (the
+  symmetric update, or ``+W_A z_A`` for the left arm and ``-W_A z_A`` for the right) to that arm's role, fitted on
+  half of the family's episodes and scored on the other half, then the other way round (the rows of an episode
+  stay together). The symmetric update is the same for both arms while their roles differ, so its probe is at
+  chance (50%) by construction; the antisymmetric probe shows whether the role is linearly readable.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from biroad.roles import ROLE_CONFIGS
+
+
+@dataclass
+class BranchAnalysis:
+    """The analysis of one checkpoint on one store (``analyze_branches``)."""
+
+    checkpoint: str
+    method: str
+    composition: str
+    store: str
+    rows: int
+    modules: list[str]
+    alpha: dict[str, dict[str, float]]  # role configuration -> {"alpha_s", "alpha_a"}, mean over modules
+    alpha_per_module: dict[str, dict[str, dict[str, float]]]
+    probes: dict[str, dict[str, float]]  # task -> {"symmetric", "antisymmetric"}: held-out accuracy (0..1)
+    probe_mean: dict[str, float] = field(default_factory=dict)  # task-averaged
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _branch_modules(policy: Any) -> dict[str, Any]:
+    from biroad.nn import BiRoAD
+
+    return {name: m for name, m in policy.named_modules() if isinstance(m, BiRoAD)}
+
+
+def _fit_probe(x: np.ndarray, y: np.ndarray, steps: int = 300) -> Any:
+    """A logistic-regression probe (standardised inputs, L2 1e-3), fitted with L-BFGS; returns a predictor."""
+    import torch
+
+    mean, std = x.mean(0), x.std(0) + 1e-6
+    xt = torch.as_tensor((x - mean) / std, dtype=torch.float64)
+    yt = torch.as_tensor(y, dtype=torch.float64)
+    w = torch.zeros(x.shape[1], dtype=torch.float64, requires_grad=True)
+    b = torch.zeros((), dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([w, b], max_iter=steps, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(xt @ w + b, yt) + 1e-3 * w.square().sum()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    w_, b_ = w.detach().numpy(), float(b.detach())
+    return lambda z: (((z - mean) / std) @ w_ + b_) > 0
+
+
+def _probe_accuracy(features: np.ndarray, roles: np.ndarray, episodes: np.ndarray) -> float:
+    """Two-fold accuracy over episodes of a probe from per-arm ``features`` ``(R, 2, D)`` to ``roles`` ``(R, 2)``."""
+    unique = np.unique(episodes)
+    folds = [unique[0::2], unique[1::2]]
+    if min(len(f) for f in folds) == 0:
+        raise ValueError("a probe needs at least two episodes of the family")
+    correct = total = 0
+    for test_eps in folds:
+        test = np.isin(episodes, test_eps)
+        x_train, y_train = features[~test].reshape(-1, features.shape[-1]), roles[~test].reshape(-1)
+        if len(np.unique(y_train)) < 2:
+            raise ValueError("a probe needs both roles among its training rows")
+        predict = _fit_probe(x_train, y_train)
+        pred = predict(features[test].reshape(-1, features.shape[-1]))
+        correct += int((pred == roles[test].reshape(-1).astype(bool)).sum())
+        total += pred.size
+    return correct / total
+
+
+def analyze_branches(
+    checkpoint: str | Path,
+    store: str | Path,
+    *,
+    tasks: list[str] | None = None,
+    batch_size: int = 32,
+    seed: int = 0,
+) -> BranchAnalysis:
+    """Probe and measure the BiRoAD branches of ``checkpoint`` on every row of ``store`` (a held-out store)."""
+    import torch
+
+    from biroad.data import KeyposeDataset, iter_batches, open_dataset
+    from biroad.eval.rollout import _run_info
+    from biroad.policies.checkpoint import load_policy
+
+    policy = load_policy(checkpoint).eval()
+    modules = _branch_modules(policy)
+    if not modules:
+        raise ValueError(f"{checkpoint} has no BiRoAD module (a policy trained with --biroad biroad has)")
+    st = open_dataset(store)
+    tasks = list(tasks) if tasks else list(st.tasks)
+    data = KeyposeDataset.whole_store(st, tasks)
+    # per module, per row: sums over the module's calls of the mean norms and of the mean features
+    acc: dict[str, dict[str, list]] = {n: defaultdict(list) for n in modules}
+    current: dict[str, dict[str, Any]] = {}
+
+    def hook(name):
+        def record(module, args, output):
+            x = args[0]
+            _, br = module.forward(x, return_branches=True)  # the same computation, its branches returned
+            b = x.shape[0]
+            f_norm = x.detach().float().norm(dim=-1).reshape(b, -1).mean(1)
+            s, a = br["sym_update"].detach().float(), br["anti_update"].detach().float()
+            entry = current.setdefault(name, {"n": 0})
+            parts = {
+                "f": f_norm,
+                "s_norm": s.norm(dim=-1).reshape(b, -1).mean(1),
+                "a_norm": a.norm(dim=-1).reshape(b, -1).mean(1),
+                "s": s.reshape(b, -1, s.shape[-1]).mean(1),
+                "a": a.reshape(b, -1, a.shape[-1]).mean(1),
+            }
+            for k, v in parts.items():
+                entry[k] = entry.get(k, 0) + v
+            entry["n"] += 1
+
+        return record
+
+    handles = [m.register_forward_hook(hook(n)) for n, m in modules.items()]
+    meta: dict[str, list] = defaultdict(list)
+    gen = torch.Generator().manual_seed(seed)
+    try:
+        with torch.no_grad():
+            for batch in iter_batches(data, batch_size, torch.device("cpu")):
+                current.clear()
+                policy.reset()
+                policy.predict(batch, generator=gen)
+                for name, entry in current.items():
+                    for k in ("f", "s_norm", "a_norm", "s", "a"):
+                        acc[name][k].append((entry[k] / entry["n"]).numpy())
+                for k in ("task_id", "role_config", "episode"):
+                    meta[k].append(batch[k].numpy())
+    finally:
+        for h in handles:
+            h.remove()
+    cols = {k: np.concatenate(v) for k, v in meta.items()}
+    feats = {n: {k: np.concatenate(v) for k, v in d.items()} for n, d in acc.items()}
+    per_module: dict[str, dict[str, dict[str, float]]] = {}
+    for name, f in feats.items():
+        per_module[name] = {}
+        for c, cfg in enumerate(ROLE_CONFIGS):
+            sel = cols["role_config"] == c
+            per_module[name][cfg] = {
+                "alpha_s": float(f["s_norm"][sel].mean() / f["f"][sel].mean()),
+                "alpha_a": float(f["a_norm"][sel].mean() / f["f"][sel].mean()),
+            }
+    alpha = {
+        cfg: {k: float(np.mean([per_module[n][cfg][k] for n in per_module])) for k in ("alpha_s", "alpha_a")}
+        for cfg in ROLE_CONFIGS
+    }
+    # each arm's role: the left arm plays role 0 in the base configuration, role 1 in the reversed one
+    roles = np.stack([cols["role_config"], 1 - cols["role_config"]], axis=1)  # (R, 2)
+    probes: dict[str, dict[str, float]] = {}
+    for t, task in enumerate(st.tasks):
+        sel = cols["task_id"] == t
+        if not sel.any():
+            continue
+        sym, anti = [], []
+        for f in feats.values():
+            s, a = f["s"][sel], f["a"][sel]
+            sym.append(_probe_accuracy(np.stack([s, s], axis=1), roles[sel], cols["episode"][sel]))
+            anti.append(_probe_accuracy(np.stack([a, -a], axis=1), roles[sel], cols["episode"][sel]))
+        probes[task] = {"symmetric": float(np.mean(sym)), "antisymmetric": float(np.mean(anti))}
+    info = _run_info(str(checkpoint))
+    return BranchAnalysis(
+        checkpoint=info["checkpoint"],
+        method=str(info["method"]),
+        composition=str(info["composition"]),
+        store=str(st.path),
+        rows=len(cols["task_id"]),
+        modules=list(modules),
+        alpha=alpha,
+        alpha_per_module=per_module,
+        probes=probes,
+        probe_mean={k: float(np.mean([p[k] for p in probes.values()])) for k in ("symmetric", "antisymmetric")},
+    )
+
+
+def branch_tables(analyses: list[BranchAnalysis]) -> str:
+    """The supplementary's two tables in Markdown: activation ratios per configuration, task-averaged probe
+    accuracies (with each family's), one column group per analysed checkpoint (its composition)."""
+    names = [_column(a, analyses) for a in analyses]
+    head = "| Configuration | " + " | ".join(f"{n} α_A | {n} α_S" for n in names) + " |"
+    lines = [head, "|---|" + "---|" * (2 * len(analyses))]
+    for cfg, label in zip(ROLE_CONFIGS, ("Base-role", "Role-reversed"), strict=True):
+        cells = " | ".join(f"{a.alpha[cfg]['alpha_a']:.3f} | {a.alpha[cfg]['alpha_s']:.3f}" for a in analyses)
+        lines.append(f"| {label} | {cells} |")
+    lines += ["", "| Probe (role of each arm, held-out episodes) | " + " | ".join(names) + " |"]
+    lines.append("|---|" + "---|" * len(analyses))
+    for kind in ("antisymmetric", "symmetric"):
+        lines.append(f"| {kind.capitalize()} features, task average | " + " | ".join(
+            f"{100 * a.probe_mean[kind]:.1f}%" for a in analyses) + " |")  # fmt: skip
+    tasks = list(dict.fromkeys(t for a in analyses for t in a.probes))
+    for task in tasks:
+        cells = " | ".join(
+            f"{100 * a.probes[task]['antisymmetric']:.1f}% / {100 * a.probes[task]['symmetric']:.1f}%"
+            if task in a.probes
+            else "–"
+            for a in analyses
+        )
+        lines.append(f"| {task} (anti / sym) | {cells} |")
+    return "\n".join(lines)
+
+
+def _column(a: BranchAnalysis, analyses: list[BranchAnalysis]) -> str:
+    comp = a.composition.replace("_", ":")
+    same = [b for b in analyses if b.composition == a.composition]
+    return comp if len(same) == 1 else f"{a.method}, {comp}"

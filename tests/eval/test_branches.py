@@ -1,0 +1,63 @@
+"""The branch analysis: probes read a role from antisymmetric features, never from symmetric ones; alpha ratios."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from biroad.eval.branches import _probe_accuracy, analyze_branches, branch_tables
+
+
+def test_a_role_written_into_the_antisymmetric_feature_is_read_and_the_symmetric_one_is_at_chance():
+    rng = np.random.default_rng(0)
+    cfg = np.repeat([0, 1], 20)  # 20 rows of each configuration
+    episodes = np.repeat(np.arange(8), 5)
+    u = rng.normal(size=(40, 6)) * 0.1
+    u[:, 0] += np.where(cfg == 0, -1.0, 1.0)  # the configuration in one direction of W_A z_A
+    roles = np.stack([cfg, 1 - cfg], axis=1)
+    assert _probe_accuracy(np.stack([u, -u], axis=1), roles, episodes) == 1.0
+    s = rng.normal(size=(40, 6)) + cfg[:, None]  # even a feature that knows the configuration
+    assert _probe_accuracy(np.stack([s, s], axis=1), roles, episodes) == 0.5  # one arm right, one wrong
+
+
+@pytest.fixture(scope="module")
+def biroad_run(tiny_store, tmp_path_factory):
+    from biroad.data import store_path
+    from biroad.train import TrainConfig, train
+
+    return train(
+        TrainConfig(
+            data=str(store_path(tiny_store, "train")),
+            out=str(tmp_path_factory.mktemp("branches") / "r"),
+            preset="debug",
+            policy_overrides={"biroad": "biroad"},
+            composition="3_3",
+            steps=2,
+            batch_size=4,
+            progress=False,
+        )
+    )
+
+
+@pytest.mark.slow
+def test_analyze_branches_of_a_trained_run(biroad_run, tiny_store, tmp_path, capsys):
+    from biroad.cli.main import main
+    from biroad.data import store_path
+
+    val = store_path(tiny_store, "val")
+    a = analyze_branches(biroad_run, val)
+    assert a.rows == 14 and a.modules and set(a.alpha) == {"base", "reversed"}
+    for cfg in a.alpha.values():
+        assert cfg["alpha_s"] >= 0 and cfg["alpha_a"] >= 0 and np.isfinite(list(cfg.values())).all()
+    assert a.probes["handover"]["symmetric"] == 0.5 and 0.0 <= a.probes["handover"]["antisymmetric"] <= 1.0
+    table = branch_tables([a])
+    assert "| Base-role |" in table and "Antisymmetric features, task average" in table
+    assert main(["analyze", "branches", str(biroad_run), "--data", str(val), "--out", str(tmp_path / "b.json")]) == 0
+    assert "| Role-reversed |" in capsys.readouterr().out and (tmp_path / "b.json").is_file()
+
+
+def test_a_run_without_biroad_is_refused(tiny_run, tiny_store):
+    from biroad.data import store_path
+
+    with pytest.raises(ValueError, match="no BiRoAD module"):
+        analyze_branches(tiny_run, store_path(tiny_store, "val"))
