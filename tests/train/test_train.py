@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import socket
@@ -210,3 +211,15 @@ def test_ddp_two_processes_with_torchrun(tiny_store, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads((out / "last.json").read_text())["step"] == 2
     load_policy(out)
+
+
+@pytest.mark.slow
+def test_channels_last_trains_saves_and_resumes(tiny_store, tmp_path):
+    """A speed option changes rounding, not the run: it trains, saves contiguous weights and resumes (also without
+    the option, which a run's config may not mention: runs before the field)."""
+    cfg = TrainConfig(data=str(store_path(tiny_store, "train")), out=str(tmp_path / "r"), preset="debug",
+                      composition="3_3", steps=2, batch_size=4, progress=False, channels_last=True)  # fmt: skip
+    run = train(cfg)
+    assert load_policy(run) is not None
+    train(dataclasses.replace(cfg, steps=4, schedule_steps=2, channels_last=False), resume=True)
+    assert json.loads((run / "last.json").read_text())["step"] == 4

@@ -42,7 +42,9 @@ from biroad.train.checkpoint import load_train_state, resolve_checkpoint, save_c
 __all__ = ["EpochBatchSampler", "TrainConfig", "Trainer", "method_label", "train"]
 
 # fields that may change between a run and its resumption (they do not change the training itself)
-_RESUMABLE_CHANGES = ("steps", "val_every", "ckpt_every", "log_every", "num_workers", "device", "progress")
+_RESUMABLE_CHANGES = (
+    "steps", "val_every", "ckpt_every", "log_every", "num_workers", "device", "progress", "compile", "channels_last"
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,9 @@ class TrainConfig:
     bf16: bool | None = None  # None: on CUDA only
     method: str | None = None  # the method's name in results (default: derived)
     progress: bool = True
+    # speed, not the model: they change float rounding only (benchmarks/train_speed.py measures them)
+    compile: bool = False  # torch.compile the training forward and backward
+    channels_last: bool = False  # convolution weights and activations in channels-last memory format
 
     def resolved(self) -> TrainConfig:
         """Fill the preset's defaults for steps, batch size, learning rate, warm-up and EMA."""
@@ -174,10 +179,12 @@ def _schedule(cfg: TrainConfig) -> Any:
 
 def _check_resumable(saved: Mapping[str, Any], cfg: TrainConfig) -> None:
     now = cfg.to_json()
+    # a field the run's config lacks (it was written before the field existed) had its default
+    defaults = TrainConfig(data="", out="").to_json()
     diff = [
-        f"{k}: run has {saved.get(k)!r}, asked for {now[k]!r}"
+        f"{k}: run has {saved.get(k, defaults[k])!r}, asked for {now[k]!r}"
         for k in now
-        if k not in _RESUMABLE_CHANGES and saved.get(k) != now[k]
+        if k not in _RESUMABLE_CHANGES and saved.get(k, defaults[k]) != now[k]
     ]
     if diff:
         raise ValueError(f"cannot resume {cfg.out} with other settings: {'; '.join(diff)}")
@@ -270,6 +277,8 @@ class Trainer:
         cfg = self.cfg
         torch.manual_seed(cfg.seed + self.rank)
         self.policy: Policy = self.entry.policy(self.policy_config).to(self.device)
+        if cfg.channels_last:
+            self.policy.to(memory_format=torch.channels_last)
         self.method = method_label(cfg.policy, self.policy.config, cfg)
         self.opt = torch.optim.AdamW(_param_groups(self.policy, cfg.weight_decay), lr=cfg.lr, betas=tuple(cfg.betas))
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, _schedule(cfg))
@@ -394,6 +403,8 @@ class Trainer:
         if self.world > 1:
             ids = [self.local_rank] if self.device.type == "cuda" else None
             model = torch.nn.parallel.DistributedDataParallel(self.policy, device_ids=ids)
+        if cfg.compile:
+            model = torch.compile(model)
         use_bf16 = cfg.bf16 if cfg.bf16 is not None else self.device.type == "cuda"
         log = _Log(self.run_dir, rank, resume_step=self.step)
         bar = None
