@@ -117,7 +117,13 @@ def test_every_named_experiment_has_distinct_method_names():
             method_label(
                 m.policy,
                 make_policy(m.policy, "debug", **m.overrides).config,
-                TrainConfig(data="x", out="y", augment=m.augment, oversample=m.oversample),
+                TrainConfig(
+                    data="x",
+                    out="y",
+                    augment=m.augment,
+                    oversample=m.oversample,
+                    mirror_consistency=m.mirror_consistency,
+                ),
             )
             for m in exp.methods
         ]

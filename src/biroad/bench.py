@@ -55,6 +55,7 @@ class MethodSpec:
     oversample: bool = False
     home: str | None = None
     per_task: bool = False
+    mirror_consistency: float = 0.0  # the weight of a mirror-consistency penalty (``TrainConfig``)
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,10 @@ class Experiment:
 RECOVERY = 0.015
 # Pushers on their way displaced too, by this fraction of that noise (``biroad collect --push-scale``)
 PUSH = 1 / 3
+
+# The weight of the mirror-consistency baseline's penalty against the flow loss (L1 of velocities, as the loss's
+# position and rotation terms): one, not tuned
+MIRROR_CONSISTENCY = 1.0
 
 FLOW = MethodSpec()
 FLOW_BIROAD = MethodSpec(overrides={"biroad": "biroad", "biroad_placement": "full", "biroad_mode": "residual"})
@@ -127,12 +132,14 @@ EXPERIMENTS: dict[str, Experiment] = {
     "data-baselines": Experiment(
         name="data-baselines",
         description="the supplementary's data-level baselines at 95:5: arm-swap augmentation and minority "
-        "oversampling, with the exact mirror augmentation beside them, against the flow actor and + BiRoAD",
+        "oversampling, with the exact mirror augmentation and a mirror-consistency loss beside them, against the "
+        "flow actor and + BiRoAD",
         methods=(
             FLOW,
             MethodSpec(augment="arm_swap"),
             MethodSpec(oversample=True),
             MethodSpec(augment="mirror"),
+            MethodSpec(mirror_consistency=MIRROR_CONSISTENCY),
             FLOW_BIROAD,
         ),
         perturb=RECOVERY,
@@ -341,6 +348,7 @@ def run_experiment(
             tasks=tasks,
             augment=spec.augment,
             oversample=spec.oversample,
+            mirror_consistency=spec.mirror_consistency,
             steps=steps,
             batch_size=exp.batch_size,
             val_every=exp.val_every,

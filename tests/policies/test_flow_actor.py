@@ -293,3 +293,37 @@ def test_tokenizer():
     ids, pad = tok(["Pick up the PLATE!", "juggle"])
     assert ids.shape == (2, 8) and pad[0].sum() == 4
     assert ids[1, 0] == tok.index["<unk>"]
+
+
+def test_the_flow_mirror_is_the_keypose_mirror_in_the_flows_coordinates():
+    from biroad.data.augment import mirror_poses
+
+    policy = make_policy("flow_actor", "debug", instructions=INSTRUCTIONS)
+    policy.fit_normalizer({"pos_min": torch.tensor([0.2, -0.4, 0.75]), "pos_max": torch.tensor([0.8, 0.6, 1.3])})
+    a = synthetic_batch(policy, b=6)["action"][:, 0].float()
+    x = policy._target(a)
+    mirrored = policy._target(torch.from_numpy(mirror_poses(a.numpy())))
+    torch.testing.assert_close(policy.mirror_flow(x), mirrored, atol=1e-6, rtol=0)
+    torch.testing.assert_close(policy.mirror_flow(policy.mirror_flow(x)), x)  # an involution
+    v = torch.randn(6, 2, 9)  # a velocity is a difference of points: the offset drops out
+    torch.testing.assert_close(
+        policy.mirror_flow(x + v) - policy.mirror_flow(x), policy.mirror_flow(v, velocity=True), atol=1e-6, rtol=0
+    )
+
+
+@pytest.mark.slow
+def test_mirror_consistency_trains_and_is_refused_where_a_policy_has_none(tiny_store, tmp_path):
+    import json
+
+    from biroad.data import store_path
+    from biroad.train import TrainConfig, train
+
+    cfg = TrainConfig(data=str(store_path(tiny_store, "train")), out=str(tmp_path / "r"), preset="debug",
+                      composition="3_3", steps=2, batch_size=4, progress=False, mirror_consistency=0.5,
+                      log_every=1)  # fmt: skip
+    run = train(cfg)
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert any("train/loss/mirror_consistency" in r for r in rows)
+    assert json.loads((run / "config.json").read_text())["method"] == "3DFA + mirror-consistency loss"
+    with pytest.raises(ValueError, match="no mirror-consistency loss"):
+        train(TrainConfig(**{**cfg.__dict__, "out": str(tmp_path / "p"), "policy": "pi0"}))

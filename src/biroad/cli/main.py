@@ -168,6 +168,7 @@ def _train(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         compile=args.compile,
         channels_last=args.channels_last,
+        mirror_consistency=args.mirror_consistency,
     )
     run = train(cfg, resume=args.resume)
     if int(os.environ.get("RANK", 0)) == 0:
@@ -486,6 +487,13 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=default("num_workers"), help="DataLoader workers")
     p.add_argument("--device", default=default("device"), choices=("auto", "cpu", "cuda"))
     p.add_argument("--method", default=None, help="name in results (default derived, e.g. '3DFA + BiRoAD')")
+    p.add_argument(
+        "--mirror-consistency",
+        type=float,
+        default=default("mirror_consistency"),
+        metavar="WEIGHT",
+        help="add a mirror-consistency penalty of this weight (the flow actor; 0: none)",
+    )
     p.add_argument("--compile", action="store_true", help="torch.compile the training step (minutes to compile)")
     p.add_argument("--channels-last", action="store_true", help="convolutions in channels-last memory format")
     p.add_argument("--resume", action="store_true")

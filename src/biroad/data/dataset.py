@@ -67,7 +67,9 @@ class KeyposeDataset(Dataset):
         seed: int = 0,
         validate: bool = True,
         action_horizon: int = 1,
+        mirror_pair: bool = False,
     ) -> None:
+        self.mirror_pair = bool(mirror_pair)  # each sample also carries its mirror image (``sample["mirrored"]``)
         if augment not in AUGMENTS:
             raise ValueError(f"augment must be one of {AUGMENTS}, got {augment!r}")
         if isinstance(action_horizon, bool) or not isinstance(action_horizon, int) or action_horizon < 1:
@@ -154,6 +156,9 @@ class KeyposeDataset(Dataset):
             if coin:
                 fn = A.swap_arms if self.augment == "arm_swap" else A.mirror
                 sample = fn(sample, self.cameras)
+        if self.mirror_pair:  # the observation and target reflected about y = 0 (a mirror-consistency loss)
+            m = A.mirror(sample, self.cameras)
+            sample["mirrored"] = {k: m[k] for k in ("rgb", "depth", "intrinsics", "extrinsics", "proprio", "action")}
         return sample
 
     def summary(self) -> dict[str, Any]:
@@ -220,6 +225,8 @@ def to_device(batch: Mapping[str, Any], device: Any, instructions: list[str]) ->
     import torch
 
     out = {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+    if isinstance(batch.get("mirrored"), Mapping):  # the mirrored sample's arrays, on the device too
+        out["mirrored"] = {k: v.to(device, non_blocking=True) for k, v in batch["mirrored"].items()}
     out["instruction"] = [instructions[int(t)] for t in batch["task_id"]]
     return out
 

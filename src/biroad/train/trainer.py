@@ -82,6 +82,8 @@ class TrainConfig:
     method: str | None = None  # the method's name in results (default: derived)
     progress: bool = True
     # speed, not the model: they change float rounding only (benchmarks/train_speed.py measures them)
+    # a mirror-consistency penalty (EquiBim-style) of this weight: the policy's ``mirror_consistency``; 0: none
+    mirror_consistency: float = 0.0
     compile: bool = False  # torch.compile the training forward and backward
     channels_last: bool = False  # convolution weights and activations in channels-last memory format
 
@@ -118,6 +120,8 @@ def method_label(policy: str, config: Any, train: TrainConfig) -> str:
         parts.append("mirror augmentation")
     if train.oversample:
         parts.append("minority oversampling")
+    if train.mirror_consistency:
+        parts.append("mirror-consistency loss")
     return " + ".join(parts)
 
 
@@ -196,6 +200,18 @@ def _gather(t: torch.Tensor, world: int) -> torch.Tensor:
     return torch.stack(out)
 
 
+class _WithMirrorConsistency(nn.Module):
+    """The training forward with the policy's mirror-consistency penalty added at its weight."""
+
+    def __init__(self, policy: Policy, cfg: TrainConfig) -> None:
+        super().__init__()
+        self.policy, self.weight = policy, cfg.mirror_consistency
+
+    def forward(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+        loss, info, penalty = self.policy.mirror_consistency(batch)
+        return loss + self.weight * penalty, {**info, "loss/mirror_consistency": penalty.item()}
+
+
 class Trainer:
     """One training run (``train`` is the usual way in): ``Trainer(cfg, resume=...)`` sets up the data, the
     policy and the optimiser and starts or resumes the run; ``fit()`` trains to ``cfg.steps``."""
@@ -241,6 +257,13 @@ class Trainer:
             **cfg.policy_overrides,
         )
         horizon = self.entry.data_spec(self.policy_config).action_horizon
+        if cfg.mirror_consistency and not hasattr(self.entry.policy, "mirror_consistency"):
+            raise ValueError(
+                f"policy {cfg.policy!r} has no mirror-consistency loss (a method mirror_consistency(batch)); "
+                "train it without --mirror-consistency, or use the flow actor"
+            )
+        if cfg.mirror_consistency < 0:
+            raise ValueError(f"mirror_consistency is a loss weight >= 0, got {cfg.mirror_consistency}")
         self.dataset = KeyposeDataset(
             store,
             composition=cfg.composition,
@@ -250,6 +273,7 @@ class Trainer:
             seed=cfg.seed,
             validate=False,
             action_horizon=horizon,
+            mirror_pair=cfg.mirror_consistency > 0,
         )
         self.instructions = self.dataset.instructions_by_task_id()
         self.val_set = None
@@ -399,7 +423,7 @@ class Trainer:
             if rank == 0:
                 print(f"{self.run_dir}: already trained for {self.step} steps (asked for {cfg.steps}); nothing to do")
             return self.run_dir
-        model: nn.Module = self.policy
+        model: nn.Module = self.policy if not cfg.mirror_consistency else _WithMirrorConsistency(self.policy, cfg)
         if self.world > 1:
             ids = [self.local_rank] if self.device.type == "cuda" else None
             model = torch.nn.parallel.DistributedDataParallel(self.policy, device_ids=ids)

@@ -336,7 +336,10 @@ class FlowActor(Policy):
         loss, info = self._loss(batch, enc)
         return loss, info, self._predict(batch, enc, generator)
 
-    def _loss(self, batch: Mapping[str, Any], enc: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+    def _loss(
+        self, batch: Mapping[str, Any], enc: Mapping[str, torch.Tensor], keep: dict[str, torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The flow loss; ``keep`` (a dict) receives the noisy input, the time and the output for a second use."""
         action = batch["action"][:, 0].float()  # (B, 2, 8): the next keypose
         x1 = self._target(action)
         gen = batch.get("generator")
@@ -344,6 +347,8 @@ class FlowActor(Policy):
         t = torch.sigmoid(torch.randn(x1.shape[0], generator=gen, device=x1.device))  # logit-normal
         xt = t[:, None, None] * x1 + (1 - t[:, None, None]) * x0
         out = self.head(xt, t, enc)
+        if keep is not None:
+            keep.update(xt=xt, t=t, out=out)
         target = x1 - x0
         cfg = self.config
         l_pos = F.l1_loss(out[..., POS], target[..., POS])
@@ -352,6 +357,33 @@ class FlowActor(Policy):
         loss = cfg.pos_loss_weight * l_pos + cfg.rot_loss_weight * l_rot + cfg.gripper_loss_weight * l_grip
         info = {"loss/pos": l_pos.item(), "loss/rot": l_rot.item(), "loss/gripper": l_grip.item()}
         return loss, info
+
+    def mirror_flow(self, x: torch.Tensor, *, velocity: bool = False) -> torch.Tensor:
+        """The reflection about y = 0 (arms swapped) of flow points ``(B, 2, 9)`` (normalised xyz, 6D rotation), or
+        of velocities: y -> -y is ``y_n -> -y_n - 2 (hi + lo) / (hi - lo)`` in normalised coordinates (the offset
+        drops out of a velocity), and ``R -> M R M`` with ``M = diag(1, -1, 1)`` maps the 6D columns ``(c1, c2)``
+        to ``(M c1, -M c2)``."""
+        lo, hi = self.pos_min[1], self.pos_max[1]
+        sign = x.new_tensor([1, -1, 1, 1, -1, 1, -1, 1, -1])
+        y = x.flip(-2) * sign
+        if not velocity:
+            y = y - F.pad((2 * (hi + lo) / (hi - lo)).reshape(1), (1, 7))
+        return y
+
+    def mirror_consistency(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
+        """The flow loss of ``batch`` and a mirror-consistency penalty (EquiBim-style, soft): at the same flow time,
+        the velocity predicted for the mirrored observation (``batch["mirrored"]``, ``biroad.data.augment.mirror``)
+        and the mirrored noisy action must be the mirrored velocity (L1; the gripper logits swap arms). Returns
+        (loss, info, penalty)."""
+        keep: dict[str, torch.Tensor] = {}
+        loss, info = self._loss(batch, self.encode(batch), keep)
+        mirrored = {**batch, **batch["mirrored"]}
+        out_m = self.head(self.mirror_flow(keep["xt"]), keep["t"], self.encode(mirrored))
+        out = keep["out"]
+        penalty = F.l1_loss(out_m[..., :9], self.mirror_flow(out[..., :9], velocity=True)) + F.l1_loss(
+            out_m[..., 9], out[..., 9].flip(-1)
+        )
+        return loss, info, penalty
 
     def _predict(
         self, obs: Mapping[str, Any], enc: Mapping[str, torch.Tensor], generator: torch.Generator | None
