@@ -32,14 +32,25 @@ def tiny_store(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_run(tiny_store, tmp_path_factory):
     """A debug-preset flow actor trained for 2 steps on ``tiny_store`` (its run folder; read it, never write)."""
+    return _tiny_train(tiny_store, tmp_path_factory.mktemp("tiny_run") / "r")
+
+
+@pytest.fixture(scope="session")
+def tiny_biroad_run(tiny_store, tmp_path_factory):
+    """As ``tiny_run``, the flow actor + BiRoAD."""
+    return _tiny_train(tiny_store, tmp_path_factory.mktemp("tiny_biroad_run") / "r", biroad="biroad")
+
+
+def _tiny_train(store, out, **overrides):
     from biroad.data import store_path
     from biroad.train import TrainConfig, train
 
     return train(
         TrainConfig(
-            data=str(store_path(tiny_store, "train")),
-            out=str(tmp_path_factory.mktemp("tiny_run") / "r"),
+            data=str(store_path(store, "train")),
+            out=str(out),
             preset="debug",
+            policy_overrides=overrides,
             composition="3_3",
             steps=2,
             batch_size=4,

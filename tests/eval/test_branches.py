@@ -20,39 +20,22 @@ def test_a_role_written_into_the_antisymmetric_feature_is_read_and_the_symmetric
     assert _probe_accuracy(np.stack([s, s], axis=1), roles, episodes) == 0.5  # one arm right, one wrong
 
 
-@pytest.fixture(scope="module")
-def biroad_run(tiny_store, tmp_path_factory):
-    from biroad.data import store_path
-    from biroad.train import TrainConfig, train
-
-    return train(
-        TrainConfig(
-            data=str(store_path(tiny_store, "train")),
-            out=str(tmp_path_factory.mktemp("branches") / "r"),
-            preset="debug",
-            policy_overrides={"biroad": "biroad"},
-            composition="3_3",
-            steps=2,
-            batch_size=4,
-            progress=False,
-        )
-    )
-
-
 @pytest.mark.slow
-def test_analyze_branches_of_a_trained_run(biroad_run, tiny_store, tmp_path, capsys):
+def test_analyze_branches_of_a_trained_run(tiny_biroad_run, tiny_store, tmp_path, capsys):
     from biroad.cli.main import main
     from biroad.data import store_path
 
     val = store_path(tiny_store, "val")
-    a = analyze_branches(biroad_run, val)
+    a = analyze_branches(tiny_biroad_run, val)
     assert a.rows == 14 and a.modules and set(a.alpha) == {"base", "reversed"}
     for cfg in a.alpha.values():
         assert cfg["alpha_s"] >= 0 and cfg["alpha_a"] >= 0 and np.isfinite(list(cfg.values())).all()
     assert a.probes["handover"]["symmetric"] == 0.5 and 0.0 <= a.probes["handover"]["antisymmetric"] <= 1.0
     table = branch_tables([a])
     assert "| Base-role |" in table and "Antisymmetric features, task average" in table
-    assert main(["analyze", "branches", str(biroad_run), "--data", str(val), "--out", str(tmp_path / "b.json")]) == 0
+    assert (
+        main(["analyze", "branches", str(tiny_biroad_run), "--data", str(val), "--out", str(tmp_path / "b.json")]) == 0
+    )
     assert "| Role-reversed |" in capsys.readouterr().out and (tmp_path / "b.json").is_file()
 
 

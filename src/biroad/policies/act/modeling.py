@@ -35,13 +35,13 @@ from biroad.policies.common.actions import (
     GRIP,
     POS,
     ROT,
+    WorkspaceBounds,
     decode_actions,
     encode_keyposes,
     normalise_xyz,
-    padded_bounds,
 )
 from biroad.policies.common.geometry import depth_to_pcd
-from biroad.policies.common.text import Tokenizer, build_vocab, words
+from biroad.policies.common.text import InstructionEmbedding
 
 # -- the backbone: a ResNet in torchvision's names, so that its resnet18 weights load strictly ------------------
 
@@ -164,7 +164,7 @@ def sine_1d(n: int, dim: int, device: torch.device) -> torch.Tensor:
     return table
 
 
-class ACT(Policy):
+class ACT(WorkspaceBounds, Policy):
     """See the module docstring."""
 
     def __init__(self, config: ACTConfig) -> None:
@@ -175,10 +175,7 @@ class ACT(Policy):
         self.input_proj = nn.Conv2d(cfg.backbone_widths[-1], d, 1)
         self.camera_embed = nn.Embedding(len(cfg.cameras), d)
         self.token_xyz = nn.Sequential(nn.Linear(3, d), nn.ReLU(), nn.Linear(d, d)) if cfg.token_xyz else None
-        vocab = build_vocab(cfg.instructions or ("",))
-        longest = max([len(words(s)) for s in cfg.instructions] + [1])
-        self.tokenizer = Tokenizer(vocab, longest)
-        self.word_embed = nn.Embedding(len(vocab), d)
+        self.instruction = InstructionEmbedding(cfg.instructions, d)
         self.state_proj = nn.Linear(cfg.nhist * 2 * ARM_ACTION, d)
         self.latent_proj = nn.Linear(cfg.latent_dim, d)
         self.extra_pos = nn.Embedding(3, d)  # the positions of the z, state and instruction tokens
@@ -199,15 +196,7 @@ class ACT(Policy):
                 EncoderLayer(d, cfg.heads, cfg.ff_dim, cfg.dropout) for _ in range(cfg.vae_encoder_layers)
             )
             self.vae_out = nn.Linear(d, 2 * cfg.latent_dim)
-        self.register_buffer("pos_min", torch.full((3,), -1.0))
-        self.register_buffer("pos_max", torch.full((3,), 1.0))
-        self.register_buffer("normalizer_fitted", torch.zeros((), dtype=torch.bool))
-
-    def fit_normalizer(self, stats: Mapping[str, torch.Tensor]) -> None:
-        lo, hi = padded_bounds(stats)
-        self.pos_min.copy_(lo)
-        self.pos_max.copy_(hi)
-        self.normalizer_fitted.fill_(True)
+        self.init_workspace()
 
     def load_pretrained(self) -> None:
         """The backbone from ``config.backbone_weights`` (torchvision's resnet18 names, no ``fc``), strictly."""
@@ -222,8 +211,7 @@ class ACT(Policy):
 
     def observation_tokens(self, obs: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
         """The image and instruction tokens and the state token ``(B, 2 + ncam * h * w, D)`` with their positions."""
-        if not bool(self.normalizer_fitted):
-            raise RuntimeError("the policy's workspace normaliser is not set: call fit_normalizer (training does)")
+        self.check_fitted()
         cfg = self.config
         rgb = obs["rgb"]
         if rgb.dim() != 5 or rgb.shape[1] != len(cfg.cameras) or rgb.shape[-1] != cfg.image_size:
@@ -242,9 +230,7 @@ class ACT(Policy):
             xyz = xyz.flatten(3).transpose(2, 3)  # (B, ncam, h * w, 3), row-major like the tokens
             xyz = torch.maximum(torch.minimum(xyz, self.pos_max + 0.1), self.pos_min - 0.1)
             tokens = tokens + self.token_xyz(normalise_xyz(xyz, self.pos_min, self.pos_max))
-        ids, pad = self.tokenizer(list(obs["instruction"]), device=rgb.device)
-        keep = (~pad).float()[..., None]
-        text = (self.word_embed(ids) * keep).sum(1) / keep.sum(1).clamp(min=1.0)  # (B, D)
+        text = self.instruction(obs["instruction"], device=rgb.device)  # (B, D)
         state = self.state_proj(self._state(obs))
         tokens = torch.cat([state[:, None], text[:, None], tokens.flatten(1, 2)], dim=1)
         pos = torch.cat([self.extra_pos.weight[None, 1:].expand(b, 2, -1), pos.expand(b, -1, -1, -1).flatten(1, 2)], 1)
@@ -284,13 +270,7 @@ class ACT(Policy):
 
     def compute_loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.config
-        target = batch["action"][:, : cfg.action_horizon].float()
-        if target.shape[1] != cfg.action_horizon:
-            raise ValueError(
-                f"expected actions (B, {cfg.action_horizon}, 2, 8) for action_horizon {cfg.action_horizon}, "
-                f"got {tuple(target.shape)}"
-            )
-        a = encode_keyposes(target, self.pos_min, self.pos_max)  # (B, K, 2, 10)
+        a = self.target_actions(batch, cfg.action_horizon)  # (B, K, 2, 10)
         tokens, pos = self.observation_tokens(batch)
         b = a.shape[0]
         if cfg.use_vae:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import torch
+from torch import nn
 
 from biroad.policies.common.geometry import quat_to_6d, sixd_to_quat
 
@@ -40,3 +41,33 @@ def decode_actions(actions: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) ->
     xyz = (actions[..., POS] + 1.0) / 2.0 * (hi - lo) + lo
     grip = (actions[..., GRIP] > 0).float()
     return torch.cat([xyz, sixd_to_quat(actions[..., ROT]), grip], dim=-1)
+
+
+class WorkspaceBounds(nn.Module):
+    """A policy's workspace normaliser: buffers ``pos_min``, ``pos_max`` (3,) and ``normalizer_fitted``, part of the
+    state dict; ``fit_normalizer`` sets them from the training data (``padded_bounds``)."""
+
+    def init_workspace(self) -> None:
+        self.register_buffer("pos_min", torch.full((3,), -1.0))
+        self.register_buffer("pos_max", torch.full((3,), 1.0))
+        self.register_buffer("normalizer_fitted", torch.zeros((), dtype=torch.bool))
+
+    def fit_normalizer(self, stats: Mapping[str, torch.Tensor]) -> None:
+        """``stats["pos_min"]``, ``stats["pos_max"]`` (3,): bounds of the training positions (``padded_bounds``)."""
+        lo, hi = padded_bounds(stats)
+        self.pos_min.copy_(lo)
+        self.pos_max.copy_(hi)
+        self.normalizer_fitted.fill_(True)
+
+    def target_actions(self, batch: Mapping[str, torch.Tensor], horizon: int) -> torch.Tensor:
+        """The batch's next ``horizon`` keyposes as actions ``(B, K, 2, 10)``; a batch with fewer is refused."""
+        target = batch["action"][:, :horizon].float()
+        if target.shape[1] != horizon:
+            raise ValueError(
+                f"expected actions (B, {horizon}, 2, 8) for action_horizon {horizon}, got {tuple(target.shape)}"
+            )
+        return encode_keyposes(target, self.pos_min, self.pos_max)
+
+    def check_fitted(self) -> None:
+        if not bool(self.normalizer_fitted):
+            raise RuntimeError("the policy's workspace normaliser is not set: call fit_normalizer (training does)")

@@ -40,3 +40,18 @@ class Tokenizer:
             ids[i, : len(toks)] = torch.tensor(toks)
         ids = ids.to(device) if device is not None else ids
         return ids, ids == self.index[PAD]
+
+
+class InstructionEmbedding(torch.nn.Module):
+    """One vector per instruction: the mean of learned embeddings of its words (a vocabulary of ``instructions``)."""
+
+    def __init__(self, instructions: Sequence[str], dim: int) -> None:
+        super().__init__()
+        vocab = build_vocab(instructions or ("",))
+        self.tokenizer = Tokenizer(vocab, max([len(words(t)) for t in instructions] + [1]))
+        self.embed = torch.nn.Embedding(len(vocab), dim)
+
+    def forward(self, texts: Sequence[str], device: torch.device | None = None) -> torch.Tensor:
+        ids, pad = self.tokenizer(list(texts), device=device)
+        keep = (~pad).float()[..., None]
+        return (self.embed(ids) * keep).sum(1) / keep.sum(1).clamp(min=1.0)  # (B, dim)

@@ -32,13 +32,13 @@ from biroad.policies.common.actions import (
     GRIP,
     POS,
     ROT,
+    WorkspaceBounds,
     decode_actions,
     encode_keyposes,
     normalise_xyz,
-    padded_bounds,
 )
 from biroad.policies.common.geometry import depth_to_pcd, farthest_point_sampling
-from biroad.policies.common.text import Tokenizer, build_vocab, words
+from biroad.policies.common.text import InstructionEmbedding
 from biroad.policies.dp3.configuration import INFERENCE_FIELDS, PRESETS, TRAIN_DEFAULTS, DP3Config
 
 
@@ -132,7 +132,7 @@ class ConditionalUnet1D(nn.Module):
         return self.final(x)
 
 
-class DP3(Policy):
+class DP3(WorkspaceBounds, Policy):
     """See the module docstring."""
 
     def __init__(self, config: DP3Config) -> None:
@@ -147,23 +147,13 @@ class DP3(Policy):
         self.state_mlp = nn.Sequential(
             nn.Linear(cfg.nhist * 2 * ARM_ACTION, cfg.state_dim), nn.ReLU(), nn.Linear(cfg.state_dim, cfg.state_dim)
         )
-        vocab = build_vocab(cfg.instructions or ("",))
-        self.tokenizer = Tokenizer(vocab, max([len(words(s)) for s in cfg.instructions] + [1]))
-        self.word_embed = nn.Embedding(len(vocab), cfg.instruction_dim)
+        self.instruction = InstructionEmbedding(cfg.instructions, cfg.instruction_dim)
         cond = cfg.encoder_dim + cfg.state_dim + cfg.instruction_dim
         self.unet = ConditionalUnet1D(
             2 * ARM_ACTION, cond, cfg.down_dims, cfg.kernel_size, cfg.n_groups, cfg.step_embed_dim
         )
         self._train_sched, self._sample_sched = _schedulers(cfg)
-        self.register_buffer("pos_min", torch.full((3,), -1.0))
-        self.register_buffer("pos_max", torch.full((3,), 1.0))
-        self.register_buffer("normalizer_fitted", torch.zeros((), dtype=torch.bool))
-
-    def fit_normalizer(self, stats: Mapping[str, torch.Tensor]) -> None:
-        lo, hi = padded_bounds(stats)
-        self.pos_min.copy_(lo)
-        self.pos_max.copy_(hi)
-        self.normalizer_fitted.fill_(True)
+        self.init_workspace()
 
     # -- the condition (once per observation) -----------------------------------------------------------------
 
@@ -184,27 +174,18 @@ class DP3(Policy):
 
     def condition(self, obs: Mapping[str, Any]) -> torch.Tensor:
         """The FiLM condition ``(B, encoder_dim + state_dim + instruction_dim)``."""
-        if not bool(self.normalizer_fitted):
-            raise RuntimeError("the policy's workspace normaliser is not set: call fit_normalizer (training does)")
+        self.check_fitted()
         cloud = self.point_proj(self.point_mlp(self.sample_points(obs)).amax(dim=1))
         proprio = encode_keyposes(obs["proprio"].float()[:, -self.config.nhist :], self.pos_min, self.pos_max)
         state = self.state_mlp(proprio.flatten(1))
-        ids, pad = self.tokenizer(list(obs["instruction"]), device=cloud.device)
-        keep = (~pad).float()[..., None]
-        text = (self.word_embed(ids) * keep).sum(1) / keep.sum(1).clamp(min=1.0)
+        text = self.instruction(obs["instruction"], device=cloud.device)
         return torch.cat([cloud, state, text], dim=-1)
 
     # -- the contract -----------------------------------------------------------------------------------------
 
     def compute_loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.config
-        target = batch["action"][:, : cfg.action_horizon].float()
-        if target.shape[1] != cfg.action_horizon:
-            raise ValueError(
-                f"expected actions (B, {cfg.action_horizon}, 2, 8) for action_horizon {cfg.action_horizon}, "
-                f"got {tuple(target.shape)}"
-            )
-        a = encode_keyposes(target, self.pos_min, self.pos_max)  # (B, K, 2, 10)
+        a = self.target_actions(batch, cfg.action_horizon)  # (B, K, 2, 10)
         x0 = a.flatten(2).transpose(1, 2)  # (B, 20, K)
         gen = batch.get("generator")
         noise = torch.randn(x0.shape, generator=gen, device=x0.device, dtype=x0.dtype)

@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from biroad.policies.base import Policy, register_policy
-from biroad.policies.common.actions import ARM_ACTION, encode_keyposes, normalise_xyz, padded_bounds
+from biroad.policies.common.actions import ARM_ACTION, WorkspaceBounds, encode_keyposes, normalise_xyz
 from biroad.policies.common.geometry import depth_to_pcd
 from biroad.policies.common.text import Tokenizer, build_vocab, words
 from biroad.policies.peract2.configuration import INFERENCE_FIELDS, PRESETS, TRAIN_DEFAULTS, PerAct2Config
@@ -69,7 +69,7 @@ def bins_to_quat(idx: torch.Tensor, bins: int) -> torch.Tensor:
     return torch.where(q[..., 3:] < 0, -q, q)
 
 
-class PerAct2(Policy):
+class PerAct2(WorkspaceBounds, Policy):
     """See the module docstring."""
 
     def __init__(self, config: PerAct2Config) -> None:
@@ -104,15 +104,7 @@ class PerAct2(Policy):
         half = cfg.latents // 2
         arm = torch.arange(cfg.latents) // half
         self.register_buffer("within_mask", arm[:, None] != arm[None, :], persistent=False)  # True: blocked
-        self.register_buffer("pos_min", torch.full((3,), -1.0))
-        self.register_buffer("pos_max", torch.full((3,), 1.0))
-        self.register_buffer("normalizer_fitted", torch.zeros((), dtype=torch.bool))
-
-    def fit_normalizer(self, stats: Mapping[str, torch.Tensor]) -> None:
-        lo, hi = padded_bounds(stats)
-        self.pos_min.copy_(lo)
-        self.pos_max.copy_(hi)
-        self.normalizer_fitted.fill_(True)
+        self.init_workspace()
 
     # -- the voxel grid ---------------------------------------------------------------------------------------
 
@@ -187,8 +179,7 @@ class PerAct2(Policy):
 
     def forward_heads(self, obs: Mapping[str, Any], points, colours, proprio) -> tuple[torch.Tensor, torch.Tensor]:
         """Heat-map logits ``(B, 2, G^3)`` and per arm rotation and gripper logits ``(B, 2, 3 * bins + 2)``."""
-        if not bool(self.normalizer_fitted):
-            raise RuntimeError("the policy's workspace normaliser is not set: call fit_normalizer (training does)")
+        self.check_fitted()
         cfg = self.config
         b = points.shape[0]
         full = self.voxel_conv(self.voxelize(points, colours))  # (B, C0, G, G, G)

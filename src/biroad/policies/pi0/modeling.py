@@ -34,7 +34,7 @@ from torch import nn
 
 from biroad.nn import BiRoAD, PairedMLP, load_weights
 from biroad.policies.base import Policy, register_policy
-from biroad.policies.common.actions import ARM_ACTION, GRIP, POS, ROT, decode_actions, encode_keyposes, padded_bounds
+from biroad.policies.common.actions import ARM_ACTION, GRIP, POS, ROT, WorkspaceBounds, decode_actions, encode_keyposes
 from biroad.policies.common.geometry import depth_to_pcd
 from biroad.policies.common.text import Tokenizer, build_vocab, words
 from biroad.policies.pi0.configuration import INFERENCE_FIELDS, PRESETS, TRAIN_DEFAULTS, Pi0Config
@@ -43,7 +43,7 @@ from biroad.policies.pi0.layers import ExpertSize, MixtureTransformer, PatchViT,
 PRETRAINED_PARTS = ("vit", "embed", "transformer")  # what a pretrained file holds: PaliGemma and the action expert
 
 
-class Pi0(Policy):
+class Pi0(WorkspaceBounds, Policy):
     """See the module docstring."""
 
     def __init__(self, config: Pi0Config) -> None:
@@ -102,19 +102,9 @@ class Pi0(Policy):
             nn.init.zeros_(self.suffix_merge[key].weight)  # a fresh model computes what the plain one does
             nn.init.zeros_(self.suffix_merge[key].bias)
 
-        self.register_buffer("pos_min", torch.full((3,), -1.0))
-        self.register_buffer("pos_max", torch.full((3,), 1.0))
-        self.register_buffer("normalizer_fitted", torch.zeros((), dtype=torch.bool))
+        self.init_workspace()
 
     # -- normalisation -----------------------------------------------------------------------------
-
-    def fit_normalizer(self, stats: Mapping[str, torch.Tensor]) -> None:
-        """``stats["pos_min"]``, ``stats["pos_max"]`` (3,): bounds of the training positions (padded 5%, 2 cm at
-        least, as the flow actor's)."""
-        lo, hi = padded_bounds(stats)
-        self.pos_min.copy_(lo)
-        self.pos_max.copy_(hi)
-        self.normalizer_fitted.fill_(True)
 
     def load_pretrained(self) -> None:
         """The VLM and the action expert from ``config.pretrained`` (a safetensors file of the parts
@@ -136,8 +126,7 @@ class Pi0(Policy):
     def encode(self, obs: Mapping[str, Any]) -> dict[str, Any]:
         """The prefix's tokens and mask, its keys and values in every layer, and the state: what every
         denoising step reuses."""
-        if not bool(self.normalizer_fitted):
-            raise RuntimeError("the policy's workspace normaliser is not set: call fit_normalizer (training does)")
+        self.check_fitted()
         cfg = self.config
         rgb = obs["rgb"]
         if rgb.dim() != 5 or rgb.shape[1] != len(cfg.cameras):
