@@ -35,6 +35,14 @@ def _report(args: argparse.Namespace) -> int:
     show_ci = not args.no_ci
     print(summary_table(results, fmt=args.format, show_ci=show_ci))
     print(per_task_table(results, fmt=args.format))
+    if args.paired:
+        from biroad.eval.paired import paired_difference, paired_table
+
+        a, b = args.paired
+        comps = [c for c in results.compositions() if results.has(a, c) and results.has(b, c)]
+        if not comps:
+            raise ValueError(f"no composition has both {a!r} and {b!r}; methods: {results.methods()}")
+        print(paired_table([paired_difference(results, a, b, c) for c in comps]))
     if args.out is not None:
         written = write_report(results, args.out, show_ci=show_ci, plot=not args.no_plot)
         print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
@@ -382,6 +390,13 @@ def _report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="also write every format and per_task.png here")
     p.add_argument("--no-ci", action="store_true", help="leave confidence intervals out")
     p.add_argument("--no-plot", action="store_true", help="with --out: skip the PNG plot")
+    p.add_argument(
+        "--paired",
+        nargs=2,
+        metavar=("A", "B"),
+        default=None,
+        help="also print B - A per composition with a paired bootstrap interval (same episodes)",
+    )
 
 
 def _sim_demo_args(p: argparse.ArgumentParser) -> None:
