@@ -193,3 +193,17 @@ def test_main_shares_the_runs_of_their_home_and_trains_per_task_methods_per_fami
                           "tasks": two, "val_every": 1})  # fmt: skip
     with pytest.raises(ValueError, match=r"trained with other settings \(ckpt_every=2, val_every=2\)"):
         run_experiment(other, tmp_path, workers=1, progress=False)
+
+
+@pytest.mark.slow
+def test_a_run_stopped_before_its_first_checkpoint_is_set_aside_and_trained_afresh(tmp_path, capsys):
+    exp = Experiment(**{**TINY, "methods": (FLOW,)})
+    run = tmp_path / "tiny" / "runs" / "3dfa-2_1"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text("{}")  # what a training killed before step 1's checkpoint leaves
+    (run / "metrics.jsonl").write_text('{"step": 1}\n')
+    run_experiment(exp, tmp_path, workers=1, progress=True)
+    assert json.loads((run / "last.json").read_text())["step"] == 2
+    (stale,) = (tmp_path / "tiny" / "stale").iterdir()
+    assert stale.name.startswith("3dfa-2_1-") and (stale / "metrics.jsonl").read_text() == '{"step": 1}\n'
+    assert "holds no checkpoint" in capsys.readouterr().out

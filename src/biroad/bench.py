@@ -210,6 +210,17 @@ def _done_steps(run_dir: Path) -> int:
     return json.loads(last.read_text())["step"] if last.is_file() else 0
 
 
+def _set_aside_unsaved(run_dir: Path, say) -> None:
+    """A run folder without a checkpoint (stopped before its first save) can neither resume nor start again: move it
+    to ``<experiment>/stale/<run>-<time>`` (kept, not deleted) so the run starts afresh."""
+    if not run_dir.is_dir() or (run_dir / "last.json").is_file():
+        return
+    stale = run_dir.parent.parent / "stale" / f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    stale.parent.mkdir(parents=True, exist_ok=True)
+    run_dir.rename(stale)
+    say(f"   {run_dir} holds no checkpoint (stopped before its first save): moved to {stale}; training it afresh")
+
+
 def _check_same_run(run_dir: Path, cfg: Any) -> None:
     """Refuse to resume or reuse a run folder that another training configuration made (a shared ``home``)."""
     path = run_dir / "config.json"
@@ -253,11 +264,20 @@ def _train_side_by_side(todo: list, jobs: int, timings: dict[str, float], save_t
             pool.submit(_train_job, replace(tcfg, progress=False), threads): (label, key, comp, tcfg.seed)
             for label, key, comp, _, _, tcfg in todo
         }
+        failed = []
         for fut in as_completed(futures):
             label, key, comp, seed = futures[fut]
-            timings[f"train/{key}"] = timings.get(f"train/{key}", 0.0) + fut.result()
+            try:
+                seconds = fut.result()
+            except Exception as e:  # say so now; the others train on, then the bench stops
+                failed.append(f"{label} at {comp}, seed {seed}: {e}")
+                say(f"   training {label} at {comp}, seed {seed} FAILED: {e} (the others go on)")
+                continue
+            timings[f"train/{key}"] = timings.get(f"train/{key}", 0.0) + seconds
             save_timings()
             say(f"   trained {label} at {comp}, seed {seed}, in {timings[f'train/{key}'] / 60:.1f} min")
+    if failed:
+        raise RuntimeError("trainings failed: " + "; ".join(failed))
 
 
 def run_experiment(
@@ -368,6 +388,7 @@ def run_experiment(
     todo = []
     for plan in plans:
         label, key, comp, seed, run_dir, tcfg = plan[:6]
+        _set_aside_unsaved(run_dir, say)
         total = tcfg.resolved().steps
         if _done_steps(run_dir) < total:
             what = label if tcfg.tasks == tasks else f"{label} on {', '.join(tcfg.tasks)}"
