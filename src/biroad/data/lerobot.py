@@ -269,6 +269,7 @@ def export_lerobot(
     proprio = s.read("proprio")
     states = proprio[:, -1].reshape(-1, 2 * KEYPOSE_DIM)
     actions = s.read("action")[:, 0].reshape(-1, 2 * KEYPOSE_DIM)
+    row_roles = s.read("roles")  # (N, 2): read once, not per episode
     episode_rows = []
     for f in files:
         start, stop = int(table[f.episodes[0], 3]), int(table[f.episodes[-1], 3] + table[f.episodes[-1], 4])
@@ -317,7 +318,7 @@ def export_lerobot(
                 ep[f"{key}/from_timestamp"] = before / fps
                 ep[f"{key}/to_timestamp"] = (before + n) / fps
             roles = role_names.get(settings.tasks[t], ["", ""])
-            first_row_roles = s.read("roles", slice(row_start, row_start + 1))[0]
+            first_row_roles = row_roles[row_start]
             ep["meta/episodes/chunk_index"] = 0
             ep["meta/episodes/file_index"] = 0
             ep["biroad_task"] = settings.tasks[t]

@@ -249,11 +249,7 @@ class Pi0(WorkspaceBounds, Policy):
         return t * 0.999 + 0.001
 
     def _loss(self, batch: Mapping[str, Any], enc: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
-        k = self.config.action_horizon
-        target = batch["action"][:, :k].float()  # (B, K, 2, 8): the next K keyposes
-        if target.shape[1] != k:
-            raise ValueError(f"expected actions (B, {k}, 2, 8) for action_horizon {k}, got {tuple(target.shape)}")
-        a = self._encode_keyposes(target)
+        a = self.target_actions(batch, self.config.action_horizon)  # (B, K, 2, 10): the next K keyposes
         gen = batch.get("generator")
         noise = torch.randn(a.shape, generator=gen, device=a.device, dtype=a.dtype)
         t = self._time(a.shape[0], gen, a.device)
