@@ -4,8 +4,9 @@
 
 copies each run's best checkpoint (``R/main-flow/runs/<name>``) into ``src/biroad/pretrained/<name>`` and records it
 in the manifest: the experiment, the pool's settings, the commit the runs were trained on, steps, seed, the best
-checkpoint's validation figures, the full run's evaluation (per family and configuration: successes and episodes)
-and the files' sha256. Whoever changes an architecture regenerates the set: remove ``src/biroad/pretrained``, rerun
+checkpoint's validation figures, the full run's evaluation (per family and configuration: successes and episodes,
+and the outcome of every episode, which ``biroad bench quick`` compares against) and the files' sha256. Whoever
+changes an architecture regenerates the set: remove ``src/biroad/pretrained``, rerun
 the experiment on the new code, run this script, commit the folder.
 """
 
@@ -21,13 +22,16 @@ from biroad.eval.results import Results
 from biroad.policies.pretrained import pretrained_dir, write_pretrained
 
 
-def full_run_numbers(results: Results) -> dict[str, dict[str, list[int]]]:
-    """Per family and configuration ``[successes, episodes]`` of a run's evaluation."""
-    out: dict[str, dict[str, list[int]]] = defaultdict(dict)
+def full_run_numbers(results: Results) -> tuple[dict[str, dict[str, list[int]]], dict[str, dict[str, str]]]:
+    """Per family and configuration ``[successes, episodes]`` of a run's evaluation, and the outcomes episode by
+    episode in the evaluation seeds' order (``"1"`` a success), which ``biroad bench quick`` compares against."""
+    counts: dict[str, dict[str, list[int]]] = defaultdict(dict)
+    outcomes: dict[str, dict[str, str]] = defaultdict(dict)
     for rec in results.records:
-        episodes = list(rec.episodes or [])
-        out[rec.task][rec.role_config] = [int(sum(bool(e) for e in episodes)), len(episodes)]
-    return dict(out)
+        got = rec.outcomes or []
+        counts[rec.task][rec.role_config] = [int(sum(got)), len(got)]
+        outcomes[rec.task][rec.role_config] = "".join("1" if o else "0" for o in got)
+    return dict(counts), dict(outcomes)
 
 
 def main() -> None:
@@ -48,6 +52,7 @@ def main() -> None:
         best = json.loads((run / "best.json").read_text())
         meta = json.loads((run / best["path"] / "meta.json").read_text())
         results = Results.load(folder / "eval" / name / "results.json")
+        counts, outcomes = full_run_numbers(results)
         record = {
             "method": meta.get("method"),
             "experiment": args.experiment,
@@ -58,7 +63,8 @@ def main() -> None:
             "commit": args.commit,
             "pool": pool,
             "validation": meta.get("metrics", {}),
-            "full_run": full_run_numbers(results),
+            "full_run": counts,
+            "full_run_outcomes": outcomes,
         }
         out = write_pretrained(run, name, record, root=args.out)
         size = sum(f.stat().st_size for f in out.iterdir()) / 1e6

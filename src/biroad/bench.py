@@ -38,7 +38,7 @@ from typing import Any
 
 from biroad.eval.results import Results
 
-__all__ = ["EXPERIMENTS", "Experiment", "MethodSpec", "run_experiment"]
+__all__ = ["EXPERIMENTS", "QUICK_EPISODES", "Experiment", "MethodSpec", "run_experiment", "run_pretrained"]
 
 
 @dataclass(frozen=True)
@@ -438,3 +438,129 @@ def run_experiment(
     say(f"wall time so far: {timings['wall'] / 60:.1f} min ({stages})")
     say(f"report: {folder / 'report'}")
     return combined
+
+
+# Held-out episodes per family and configuration that ``biroad bench quick`` plays with each shipped model: the
+# first of the full run's 50, so the sample is a subset of the episodes the manifest's numbers come from
+QUICK_EPISODES = 8
+
+
+def _full_run(entry: dict[str, Any], name: str, episodes: int | None = None) -> list[tuple[str, str, list[bool]]]:
+    """A shipped model's full-run outcomes from its manifest entry, per family and configuration (the first
+    ``episodes`` of each, when given); counts alone where the manifest has no per-episode outcomes."""
+    outcomes = entry.get("full_run_outcomes") or {}
+    rows = []
+    for task, per_config in sorted(entry.get("full_run", {}).items()):
+        for rc, (successes, n) in sorted(per_config.items()):
+            seq = outcomes.get(task, {}).get(rc)
+            got = [c == "1" for c in seq] if seq else [True] * successes + [False] * (n - successes)
+            rows.append((task, rc, got[:episodes] if episodes is not None and seq else got))
+    if not rows:
+        raise ValueError(f"pretrained {name!r}: the manifest has no full-run numbers (full_run) to compare against")
+    return rows
+
+
+def run_pretrained(
+    root: str | Path = "bench",
+    *,
+    names: Sequence[str] | None = None,
+    episodes: int = QUICK_EPISODES,
+    tasks: tuple[str, ...] | None = None,
+    workers: int = 2,
+    progress: bool = True,
+    backend: str = "process",
+    ray_address: str | None = None,
+    max_steps: int | None = None,
+) -> tuple[Results, Results]:
+    """Evaluate the shipped pretrained models (``biroad bench quick``) on the first ``episodes`` held-out episodes
+    of every family and configuration, and print the paper's tables beside the full-run numbers of the manifest.
+    Returns ``(sample, full_run)``. Records go to ``<root>/quick/pretrained/<name>-<sha8>/`` (a regenerated model
+    gets a new folder), so a second call only renders; nothing is trained. ``max_steps``: the keypose limit of an
+    episode (default: the evaluation's)."""
+    from biroad.eval.report import per_task_table, summary_table, write_report
+    from biroad.eval.rollout import EvalConfig, evaluate
+    from biroad.policies.pretrained import PREFIX, PretrainedError, list_pretrained, pretrained_entry
+
+    names = list(names or list_pretrained())
+    if not names:
+        raise PretrainedError(
+            "no pretrained checkpoints are shipped in this installation (src/biroad/pretrained/manifest.json, or "
+            "BIROAD_PRETRAINED_DIR); `biroad bench quick --train` trains two small models instead"
+        )
+    if not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive number per family and configuration, got {episodes!r}")
+    folder = Path(root) / "quick" / "pretrained"
+    say = print if progress else (lambda *a, **k: None)
+    say(
+        f"== quick: the shipped pretrained models ({', '.join(names)}), {episodes} + {episodes} held-out episodes "
+        "per family, against their full runs; nothing is trained (`biroad bench quick --train` trains instead)"
+    )
+    sample, full = Results(), Results()
+    t0 = time.perf_counter()
+    for name in names:
+        entry = pretrained_entry(name)
+        label, comp, seed = entry.get("method") or name, entry["composition"], int(entry.get("seed", 0))
+        digest = entry["sha256"]["model.safetensors"][:8]
+        say(f"-- evaluate {name} ({label} at {comp}, trained {entry.get('steps')} steps on {entry.get('commit')})")
+        res = evaluate(
+            EvalConfig(
+                checkpoint=PREFIX + name,
+                out=str(folder / f"{name}-{digest}"),
+                tasks=tasks,
+                episodes=episodes,
+                workers=workers,
+                method=label,
+                composition=comp,
+                train_seed=seed,
+                progress=progress,
+                backend=backend,
+                ray_address=ray_address,
+                **({} if max_steps is None else {"max_steps": max_steps}),
+            )
+        )
+        played = {(r.task, r.role_config) for r in res.records}
+        for rec in res.records:
+            sample.add(label, comp, rec.task, rec.role_config, episodes=list(rec.episodes or []), train_seed=seed)
+        for task, rc, outcomes in _full_run(entry, name):
+            if (task, rc) in played:
+                full.add(label, comp, task, rc, outcomes=outcomes, train_seed=seed)
+    sample.save(folder / "results.json", overwrite=True)  # rebuilt from the evaluation records
+    write_report(sample, folder / "report")
+    n_full = max(len(r.episodes or ()) for r in full.records)
+    say("")
+    say(f"The shipped models on {episodes} + {episodes} held-out episodes per family (this machine):")
+    say(summary_table(sample))
+    say(per_task_table(sample))
+    say(f"The same models' full runs ({n_full} + {n_full} per family, recorded in the manifest):")
+    say(summary_table(full))
+    agree = _agreement(sample, names, episodes)
+    if agree is not None:
+        say(
+            f"episode by episode, this machine's outcomes match the full run's on {agree[0]} of {agree[1]} episodes "
+            "(the same seeds; a different CPU or thread count rounds differently, so a few may differ)"
+        )
+    say(f"wall time: {(time.perf_counter() - t0) / 60:.1f} min; report: {folder / 'report'}")
+    return sample, full
+
+
+def _agreement(sample: Results, names: Sequence[str], episodes: int) -> tuple[int, int] | None:
+    """Episodes of ``sample`` whose outcome is the full run's on the same seed, out of those compared."""
+    from biroad.policies.pretrained import pretrained_entry
+
+    same = total = 0
+    for name in names:
+        entry = pretrained_entry(name)
+        if not entry.get("full_run_outcomes"):
+            return None
+        label = entry.get("method") or name
+        reference = {(t, rc): o for t, rc, o in _full_run(entry, name, episodes)}
+        for rec in sample.records:
+            if (
+                rec.method == label
+                and rec.composition == entry["composition"]
+                and (rec.task, rec.role_config) in reference
+            ):
+                pairs = list(zip(rec.outcomes or [], reference[rec.task, rec.role_config], strict=False))
+                same += sum(a == b for a, b in pairs)
+                total += len(pairs)
+    return (same, total) if total else None

@@ -64,3 +64,42 @@ def test_biroad_eval_takes_a_pretrained_name(own_set, tmp_path):
                  "--max-steps", "2", "--no-progress"]) == 0  # fmt: skip
     setup = json.loads((tmp_path / "ev" / "eval.json").read_text())
     assert setup["checkpoint"] == str((own_set / "tiny").resolve())
+
+
+def test_bench_quick_without_a_shipped_set_says_how_to_train_instead(tmp_path, monkeypatch, capsys):
+    from biroad.bench import run_pretrained
+    from biroad.cli.main import main
+
+    monkeypatch.setenv("BIROAD_PRETRAINED_DIR", str(tmp_path / "empty"))
+    with pytest.raises(PretrainedError, match=r"no pretrained checkpoints are shipped.*bench quick --train"):
+        run_pretrained(tmp_path / "bench")
+    assert main(["bench", "main-flow", "--train", "--root", str(tmp_path / "bench")]) != 0
+    assert "--train is for `biroad bench quick` only" in capsys.readouterr().err
+    assert not (tmp_path / "bench").exists()
+
+
+@pytest.mark.slow
+def test_bench_quick_evaluates_the_shipped_set_against_its_full_run(tiny_run, tmp_path, monkeypatch, capsys):
+    from biroad.bench import run_pretrained
+
+    monkeypatch.setenv("BIROAD_PRETRAINED_DIR", str(tmp_path / "set"))
+    full = {"handover": {"base": [1, 2], "reversed": [0, 2]}}
+    outcomes = {"handover": {"base": "10", "reversed": "00"}}
+    write_pretrained(tiny_run, "tiny", {"method": "3DFA", "composition": "3_3", "seed": 0, "steps": 2,
+                                        "commit": "abc", "full_run": full, "full_run_outcomes": outcomes})  # fmt: skip
+    sample, reference = run_pretrained(tmp_path / "bench", episodes=1, workers=1, max_steps=2)
+    out = capsys.readouterr().out
+    assert "The shipped models on 1 + 1 held-out episodes" in out and "full runs (2 + 2 per family" in out
+    assert "| 3DFA |" in out and "match the full run's on" in out and "of 2 episodes" in out
+    assert [(r.task, r.role_config, len(r.episodes)) for r in sample.records] == [
+        ("handover", "base", 1),
+        ("handover", "reversed", 1),
+    ]
+    assert {(r.role_config, tuple(r.outcomes)) for r in reference.records} == {
+        ("base", (True, False)),
+        ("reversed", (False, False)),
+    }
+    folder = next((tmp_path / "bench" / "quick" / "pretrained").glob("tiny-*"))
+    played = (folder / "episodes.jsonl").read_bytes()
+    run_pretrained(tmp_path / "bench", episodes=1, workers=1, max_steps=2, progress=False)  # only renders
+    assert (folder / "episodes.jsonl").read_bytes() == played

@@ -286,10 +286,26 @@ def _roles(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from biroad.bench import EXPERIMENTS, run_experiment
+    from biroad.bench import EXPERIMENTS, QUICK_EPISODES, run_experiment, run_pretrained
+    from biroad.policies.pretrained import list_pretrained
 
     if args.name not in EXPERIMENTS:
         raise KeyError(f"unknown experiment {args.name!r}; known: {', '.join(EXPERIMENTS)}")
+    if args.train and args.name != "quick":
+        raise ValueError(f"--train is for `biroad bench quick` only; {args.name} always trains what it lacks")
+    if args.name == "quick" and not args.train:
+        if list_pretrained():
+            run_pretrained(
+                args.root,
+                episodes=args.episodes or QUICK_EPISODES,
+                tasks=tuple(args.tasks) if args.tasks else None,
+                workers=args.workers,
+                progress=not args.no_progress,
+                backend=args.backend,
+                ray_address=args.ray_address,
+            )
+            return 0
+        print("no pretrained checkpoints are shipped in this installation: training two small models instead (--train)")
     run_experiment(
         EXPERIMENTS[args.name],
         args.root,
@@ -599,6 +615,11 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
         default=None,
         help="training seeds of every method and composition (default: the experiment's, 0); each number of the "
         "tables is then the mean over seeds, with intervals over seeds and episodes. Runs already trained are kept",
+    )
+    p.add_argument(
+        "--train",
+        action="store_true",
+        help="quick only: train two small models from scratch instead of evaluating the shipped pretrained ones",
     )
     p.add_argument("--no-progress", action="store_true")
 
