@@ -6,12 +6,14 @@ batches of a store, and prints steps per second and the ratio to eager (medians 
 process, as the bench trains (``--jobs 2`` on 2 cores). Run it on an otherwise idle machine.
 
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/train_speed.py --data DIR/train.zarr [--policy flow_actor]
-[--variants eager channels_last compile compile+channels_last] [--rounds 6] [--steps 5]``
+[--variants eager channels_last compile compile+channels_last bf16 bf16+channels_last] [--rounds 6] [--steps 5]``;
+``bf16`` runs the forward pass under ``torch.autocast("cpu", dtype=torch.bfloat16)``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import time
 
@@ -19,6 +21,17 @@ import torch
 
 from biroad.data import KeyposeDataset, collate, to_device
 from biroad.policies import make_policy
+
+
+def step(model, opt, bf16: bool, batch: dict) -> float:
+    """One training step; ``bf16``: the forward pass under CPU autocast to bfloat16 (AMX/AVX512-BF16 kernels)."""
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
+    with autocast:
+        loss, _ = model(batch)
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    return float(loss)
 
 
 def main() -> None:
@@ -54,23 +67,18 @@ def main() -> None:
             policy.to(memory_format=torch.channels_last)
         model = torch.compile(policy) if "compile" in name else policy
         opt = torch.optim.AdamW(policy.parameters(), lr=1e-4)
+        models[name] = (model, opt, "bf16" in name)
         t0 = time.perf_counter()
         for i in range(3):  # warm-up (and compilation)
-            loss, _ = model(batch(i))
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+            step(*models[name], batch(i))
         print(f"{name}: warm-up {time.perf_counter() - t0:.1f} s", flush=True)
-        models[name] = (model, opt)
     times: dict[str, list[float]] = {n: [] for n in models}
+    losses: dict[str, list[float]] = {n: [] for n in models}
     for r in range(args.rounds):
-        for name, (model, opt) in models.items():
+        for name, entry in models.items():
             t0 = time.perf_counter()
             for i in range(args.steps):
-                loss, _ = model(batch(100 + r * args.steps + i))
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
+                losses[name].append(step(*entry, batch(100 + r * args.steps + i)))
             times[name].append((time.perf_counter() - t0) / args.steps)
     base = statistics.median(times[args.variants[0]])
     print(f"\n{args.policy} cpu preset {overrides}, batch {args.batch}, {args.threads} thread(s):")

@@ -114,17 +114,19 @@ EXPERIMENTS: dict[str, Experiment] = {
     "ablations": Experiment(
         name="ablations",
         description="the paper's ablation table at 95:5: BiRoAD direct, early, middle, late, middle+late, full, "
-        "and the param-matched MLP at the full placement, against the plain flow actor (cpu preset)",
+        "and the param-matched MLP at the full placement, against the plain flow actor (cpu preset), on main-flow's "
+        "pool and held-out episodes; the plain actor and full are main-flow's runs (trained once for both)",
         methods=(
-            FLOW,
+            replace(FLOW, home="main-flow"),
             MethodSpec(overrides={"biroad": "biroad", "biroad_mode": "direct"}),
             *(
                 MethodSpec(overrides={"biroad": "biroad", "biroad_placement": p})
                 for p in ("early", "middle", "late", "middle_late")
             ),
             MethodSpec(overrides={"biroad": "paired_mlp", "biroad_placement": "full"}),
-            FLOW_BIROAD,
+            replace(FLOW_BIROAD, home="main-flow"),
         ),
+        pool="main-flow",
         perturb=RECOVERY,
         push_scale=PUSH,
         compositions=("95_5",),
@@ -133,15 +135,16 @@ EXPERIMENTS: dict[str, Experiment] = {
         name="data-baselines",
         description="the supplementary's data-level baselines at 95:5: arm-swap augmentation and minority "
         "oversampling, with the exact mirror augmentation and a mirror-consistency loss beside them, against the "
-        "flow actor and + BiRoAD",
+        "flow actor and + BiRoAD, on main-flow's pool and held-out episodes (those two are main-flow's runs)",
         methods=(
-            FLOW,
+            replace(FLOW, home="main-flow"),
             MethodSpec(augment="arm_swap"),
             MethodSpec(oversample=True),
             MethodSpec(augment="mirror"),
             MethodSpec(mirror_consistency=MIRROR_CONSISTENCY),
-            FLOW_BIROAD,
+            replace(FLOW_BIROAD, home="main-flow"),
         ),
+        pool="main-flow",
         perturb=RECOVERY,
         push_scale=PUSH,
         compositions=("95_5",),
