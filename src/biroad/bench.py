@@ -283,6 +283,11 @@ def _train_side_by_side(todo: list, jobs: int, timings: dict[str, float], save_t
         raise RuntimeError("trainings failed: " + "; ".join(failed))
 
 
+def _eval_options(workers: int, progress: bool, backend: str, ray_address: str | None) -> dict[str, Any]:
+    """The ``EvalConfig`` fields that say where and how the episodes run (the same for every model of a call)."""
+    return {"workers": workers, "progress": progress, "backend": backend, "ray_address": ray_address}
+
+
 def run_experiment(
     exp: Experiment,
     root: str | Path = "bench",
@@ -403,22 +408,13 @@ def run_experiment(
         for _, key, _, _, run_dir, tcfg in todo:
             timed(f"train/{key}", lambda tcfg=tcfg, run_dir=run_dir: train(tcfg, resume=_done_steps(run_dir) > 0))
     combined = Results(tasks=list(tasks))
+    where_to = _eval_options(workers, progress, backend, ray_address)
     for label, key, comp, seed, run_dir, _, eval_dir, eval_tasks in plans:
         resolve_checkpoint(run_dir)
         where = "per family" if eval_tasks == tasks else f"of {', '.join(eval_tasks)}"
         say(f"-- evaluate {label} at {comp}{_seed_note(seed, seeds)} ({n_eval} + {n_eval} episodes {where})")
         ecfg = EvalConfig(
-            checkpoint=str(run_dir),
-            out=str(eval_dir),
-            tasks=eval_tasks,
-            episodes=n_eval,
-            workers=workers,
-            method=label,
-            composition=comp,
-            train_seed=seed,
-            progress=progress,
-            backend=backend,
-            ray_address=ray_address,
+            str(run_dir), str(eval_dir), eval_tasks, n_eval, method=label, composition=comp, train_seed=seed, **where_to
         )
         res = timed(f"eval/{key}", lambda ecfg=ecfg: evaluate(ecfg))
         for rec in res.records:
@@ -499,27 +495,18 @@ def run_pretrained(
         "per family, against their full runs; nothing is trained (`biroad bench quick --train` trains instead)"
     )
     sample, full = Results(), Results()
+    where_to = _eval_options(workers, progress, backend, ray_address)
+    if max_steps is not None:
+        where_to["max_steps"] = max_steps
     t0 = time.perf_counter()
     for name in names:
         entry = pretrained_entry(name)
         label, comp, seed = entry.get("method") or name, entry["composition"], int(entry.get("seed", 0))
         digest = entry["sha256"]["model.safetensors"][:8]
         say(f"-- evaluate {name} ({label} at {comp}, trained {entry.get('steps')} steps on {entry.get('commit')})")
+        out = str(folder / f"{name}-{digest}")
         res = evaluate(
-            EvalConfig(
-                checkpoint=PREFIX + name,
-                out=str(folder / f"{name}-{digest}"),
-                tasks=tasks,
-                episodes=episodes,
-                workers=workers,
-                method=label,
-                composition=comp,
-                train_seed=seed,
-                progress=progress,
-                backend=backend,
-                ray_address=ray_address,
-                **({} if max_steps is None else {"max_steps": max_steps}),
-            )
+            EvalConfig(PREFIX + name, out, tasks, episodes, method=label, composition=comp, train_seed=seed, **where_to)
         )
         played = {(r.task, r.role_config) for r in res.records}
         for rec in res.records:
