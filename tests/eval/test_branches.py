@@ -20,14 +20,32 @@ def test_a_role_written_into_the_antisymmetric_feature_is_read_and_the_symmetric
     assert _probe_accuracy(np.stack([s, s], axis=1), roles, episodes) == 0.5  # one arm right, one wrong
 
 
+def test_folds_hold_both_configurations_when_a_store_alternates_them():
+    # a store commits a family's episodes base, reversed, base, ...: folds of every other episode would be one
+    # configuration each, and a feature that knows only the arm (its sign) would score 0% instead of chance
+    cfg = np.tile([0, 1], 10).repeat(3)  # 20 episodes of 3 rows, configurations alternating
+    episodes = np.arange(20).repeat(3)
+    roles = np.stack([cfg, 1 - cfg], axis=1)
+    rng = np.random.default_rng(1)
+    arm_only = rng.normal(size=(60, 4)) * 0.1 + 1.0  # the same for both configurations
+    assert 0.3 <= _probe_accuracy(np.stack([arm_only, -arm_only], axis=1), roles, episodes) <= 0.7
+    role = arm_only.copy()
+    role[:, 0] += np.where(cfg == 0, -2.0, 2.0)
+    assert _probe_accuracy(np.stack([role, -role], axis=1), roles, episodes) == 1.0
+    with pytest.raises(ValueError, match="two episodes of each role configuration"):
+        _probe_accuracy(np.stack([role, -role], axis=1)[:6], roles[:6], np.array([0, 0, 0, 1, 1, 1]))
+
+
 @pytest.mark.slow
 def test_analyze_branches_of_a_trained_run(tiny_biroad_run, tiny_store, tmp_path, capsys):
     from biroad.cli.main import main
-    from biroad.data import store_path
+    from biroad.data import open_dataset, store_path
 
-    val = store_path(tiny_store, "val")
+    with pytest.raises(ValueError, match=r"handover in .*val.zarr: a probe needs at least two episodes of each role"):
+        analyze_branches(tiny_biroad_run, store_path(tiny_store, "val"))  # 1 + 1 episodes: no held-out half
+    val = store_path(tiny_store, "train")  # 3 + 3 episodes (a held-out store in real use)
     a = analyze_branches(tiny_biroad_run, val)
-    assert a.rows == 14 and a.modules and set(a.alpha) == {"base", "reversed"}
+    assert a.rows == open_dataset(val).num_rows and a.modules and set(a.alpha) == {"base", "reversed"}
     for cfg in a.alpha.values():
         assert cfg["alpha_s"] >= 0 and cfg["alpha_a"] >= 0 and np.isfinite(list(cfg.values())).all()
     assert a.probes["handover"]["symmetric"] == 0.5 and 0.0 <= a.probes["handover"]["antisymmetric"] <= 1.0

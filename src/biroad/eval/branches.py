@@ -9,9 +9,10 @@ calls (denoising steps, stages, tokens). Then:
   ||W_A z_A|| / mean ||f||`` over its rows (``biroad.nn.activation_ratios``), averaged over the modules.
 * **Linear probes**, one per task family and branch: logistic regression from an arm's projected feature (the
   symmetric update, or ``+W_A z_A`` for the left arm and ``-W_A z_A`` for the right) to that arm's role, fitted on
-  half of the family's episodes and scored on the other half, then the other way round (the rows of an episode
-  stay together). The symmetric update is the same for both arms while their roles differ, so its probe is at
-  chance (50%) by construction; the antisymmetric probe shows whether the role is linearly readable.
+  half of the family's episodes of each configuration and scored on the other half, then the other way round (the
+  rows of an episode stay together). The symmetric update is the same for both arms while their roles differ, so
+  its probe is at chance (50%) by construction; the antisymmetric probe shows whether the role is linearly
+  readable.
 """
 
 from __future__ import annotations
@@ -74,11 +75,18 @@ def _fit_probe(x: np.ndarray, y: np.ndarray, steps: int = 300) -> Any:
 
 
 def _probe_accuracy(features: np.ndarray, roles: np.ndarray, episodes: np.ndarray) -> float:
-    """Two-fold accuracy over episodes of a probe from per-arm ``features`` ``(R, 2, D)`` to ``roles`` ``(R, 2)``."""
-    unique = np.unique(episodes)
-    folds = [unique[0::2], unique[1::2]]
-    if min(len(f) for f in folds) == 0:
-        raise ValueError("a probe needs at least two episodes of the family")
+    """Two-fold accuracy over episodes of a probe from per-arm ``features`` ``(R, 2, D)`` to ``roles`` ``(R, 2)``.
+
+    The folds split each role configuration's episodes in two (every other one), so both folds hold both
+    configurations: a fold of one configuration would teach the probe the arm (left: role 0) instead of the role,
+    and score it 0% on the other (a store commits a family's base and reversed episodes alternately)."""
+    folds: list[list[int]] = [[], []]
+    for config in np.unique(roles[:, 0]):
+        eps = np.unique(episodes[roles[:, 0] == config])
+        if len(eps) < 2:
+            raise ValueError("a probe needs at least two episodes of each role configuration of the family")
+        folds[0] += list(eps[0::2])
+        folds[1] += list(eps[1::2])
     correct = total = 0
     for test_eps in folds:
         test = np.isin(episodes, test_eps)
@@ -181,8 +189,14 @@ def analyze_branches(
         sym, anti = [], []
         for f in feats.values():
             s, a = f["s"][sel], f["a"][sel]
-            sym.append(_probe_accuracy(np.stack([s, s], axis=1), roles[sel], cols["episode"][sel]))
-            anti.append(_probe_accuracy(np.stack([a, -a], axis=1), roles[sel], cols["episode"][sel]))
+            try:
+                sym.append(_probe_accuracy(np.stack([s, s], axis=1), roles[sel], cols["episode"][sel]))
+                anti.append(_probe_accuracy(np.stack([a, -a], axis=1), roles[sel], cols["episode"][sel]))
+            except ValueError as err:
+                raise ValueError(
+                    f"{task} in {st.path}: {err}; give a held-out store with at least 2 + 2 episodes per family "
+                    "(biroad collect --val-episodes 2 or more), or leave the family out (--tasks)"
+                ) from err
         probes[task] = {"symmetric": float(np.mean(sym)), "antisymmetric": float(np.mean(anti))}
     info = _run_info(str(checkpoint))
     return BranchAnalysis(
