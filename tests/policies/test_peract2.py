@@ -23,14 +23,37 @@ def test_a_point_lands_in_its_voxel_with_its_colour():
     g = policy.config.grid
     p = torch.tensor([[[0.31, 0.12, 1.01], [0.31, 0.12, 1.01], [5.0, 5.0, 5.0]]])  # twice the same, one outside
     colours = torch.tensor([[[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]])
-    grid = policy.voxelize(p, colours)  # (1, 10, G, G, G)
+    grid = policy.voxelize(p, colours)  # (1, G^3, 10)
+    assert grid.shape == (1, g**3, 10)
     flat = int(policy.voxel_of(p[0, 0]))
-    cell = grid.flatten(2)[0, :, flat]
-    assert grid.flatten(2)[0, 6].sum() == 1  # one occupied voxel: the outside point is dropped
+    cell = grid[0, flat]
+    assert grid[0, :, 6].sum() == 1  # one occupied voxel: the outside point is dropped
     torch.testing.assert_close(cell[3:6], torch.tensor([0.5, 0.0, 0.5]))  # the mean colour
     assert cell[6] == 1.0
     centre = policy.voxel_centre(torch.tensor(flat))
     assert ((centre - p[0, 0]).abs() <= (policy.pos_max - policy.pos_min) / g / 2 + 1e-6).all()
+
+
+@pytest.mark.parametrize("voxel_kernel", [1, 3])
+def test_the_channels_last_layers_compute_what_the_3d_convolutions_compute(voxel_kernel):
+    """The full-resolution path is Conv3d / ConvTranspose3d arithmetic done as matrix products (modeling.py)."""
+    import torch.nn.functional as F
+
+    policy = _policy(grid=12, patch=3, voxel_kernel=voxel_kernel)
+    g, b = policy.config.grid, 2
+    grid = torch.rand(b, g**3, 10, generator=torch.Generator().manual_seed(0))
+    as_volume = lambda x: x.transpose(1, 2).reshape(b, x.shape[-1], g, g, g)  # noqa: E731
+    full = policy._full_resolution(grid)
+    reference = policy.voxel_conv(as_volume(grid))
+    torch.testing.assert_close(full, reference.flatten(2).transpose(1, 2))
+    tokens = policy._patchify(full)
+    torch.testing.assert_close(tokens, policy.patchify(reference).flatten(2).transpose(1, 2))
+    n = g // policy.config.patch
+    up = policy._upsample(tokens)
+    volume = policy.upsample(tokens.transpose(1, 2).reshape(b, -1, n, n, n))
+    torch.testing.assert_close(up, volume.flatten(2).transpose(1, 2))
+    dense = F.gelu(F.linear(torch.cat([up, full], -1), policy.dense[0].weight.flatten(1), policy.dense[0].bias))
+    torch.testing.assert_close(dense, policy.dense(torch.cat([volume, reference], 1)).flatten(2).transpose(1, 2))
 
 
 def test_rotation_bins_round_trip_within_half_a_bin():

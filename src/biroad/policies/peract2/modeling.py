@@ -39,6 +39,11 @@ from biroad.policies.peract2.configuration import INFERENCE_FIELDS, PRESETS, TRA
 VOXEL_CHANNELS = 10  # mean xyz, mean rgb, occupancy, voxel index
 
 
+def _pointwise(conv: nn.Conv3d, x: torch.Tensor) -> torch.Tensor:
+    """A 1^3 ``conv`` applied to channels-last voxels ``(B, V, C_in)``: ``(B, V, C_out)``."""
+    return F.linear(x, conv.weight.flatten(1), conv.bias)
+
+
 class Attention(nn.Module):
     """Pre-norm attention (self or cross, with its own key width) and a feed-forward, both residual."""
 
@@ -116,7 +121,8 @@ class PerAct2(WorkspaceBounds, Policy):
         return pcd.permute(0, 1, 3, 4, 2).flatten(1, 3), rgb.permute(0, 1, 3, 4, 2).flatten(1, 3)
 
     def voxelize(self, points: torch.Tensor, colours: torch.Tensor) -> torch.Tensor:
-        """The voxel grid ``(B, 10, G, G, G)`` (x, y, z axes in that order) of the points inside the bounds."""
+        """The voxel grid ``(B, G^3, 10)``, channels last, voxels in x, y, z order (z fastest), of the points
+        inside the bounds."""
         g = self.config.grid
         b = points.shape[0]
         cell = torch.floor((points - self.pos_min) / (self.pos_max - self.pos_min) * g).long()
@@ -131,8 +137,7 @@ class PerAct2(WorkspaceBounds, Policy):
         mean = sums[..., :6] / count.clamp(min=1.0)
         axis = (torch.arange(g, device=points.device, dtype=torch.float32) + 0.5) / g * 2 - 1
         index = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), dim=-1).reshape(1, g**3, 3)
-        grid = torch.cat([mean, (count > 0).float(), index.expand(b, -1, -1)], dim=-1)  # (B, G^3, 10)
-        return grid.transpose(1, 2).reshape(b, VOXEL_CHANNELS, g, g, g)
+        return torch.cat([mean, (count > 0).float(), index.expand(b, -1, -1)], dim=-1)  # (B, G^3, 10)
 
     def voxel_of(self, xyz: torch.Tensor) -> torch.Tensor:
         """Flat voxel indices of world positions ``(..., 3)`` (clamped into the grid)."""
@@ -182,10 +187,8 @@ class PerAct2(WorkspaceBounds, Policy):
         self.check_fitted()
         cfg = self.config
         b = points.shape[0]
-        full = self.voxel_conv(self.voxelize(points, colours))  # (B, C0, G, G, G)
-        patches = self.patchify(full)  # (B, D, g, g, g)
-        g = patches.shape[-1]
-        tokens = patches.flatten(2).transpose(1, 2) + self.token_pos  # (B, g^3, D)
+        full = self._full_resolution(self.voxelize(points, colours))  # (B, G^3, C0)
+        tokens = self._patchify(full) + self.token_pos  # (B, g^3, D)
         state = self.proprio(encode_keyposes(proprio, self.pos_min, self.pos_max).flatten(1))
         tokens = self.fuse(torch.cat([tokens, state[:, None].expand_as(tokens)], dim=-1))
         ids, pad = self.tokenizer(list(obs["instruction"]), device=points.device)
@@ -198,13 +201,42 @@ class PerAct2(WorkspaceBounds, Policy):
         for within, across in zip(self.within, self.across, strict=True):
             latents = across(within(latents, mask=self.within_mask))
         tokens = self.decode_cross(tokens, latents)
-        up = self.upsample(tokens.transpose(1, 2).reshape(b, cfg.input_dim, g, g, g))  # (B, C0, G, G, G)
-        dense = self.dense(torch.cat([up, full], dim=1))
-        heat = self.heatmap(dense).flatten(2)  # (B, 2, G^3)
-        pooled = dense.flatten(2).amax(-1)  # (B, C0)
+        up = self._upsample(tokens)  # (B, G^3, C0)
+        dense = F.gelu(_pointwise(self.dense[0], torch.cat([up, full], dim=-1)))
+        heat = _pointwise(self.heatmap, dense).transpose(1, 2)  # (B, 2, G^3)
+        pooled = dense.amax(1)  # (B, C0)
         arms = latents.unflatten(1, (2, half)).mean(2)  # (B, 2, latent_dim)
         rest = torch.stack([head(torch.cat([pooled, arms[:, a]], -1)) for a, head in enumerate(self.arm_heads)], 1)
         return heat, rest
+
+    # The full-resolution layers are convolutions (their weights are Conv3d's, as PerAct's), computed channels last:
+    # a 1^3 convolution is a matrix product over the channels, and a patch-sized convolution with that stride (or
+    # its transpose) one over each patch's voxels. The same arithmetic, several times faster on a CPU than 3D
+    # convolutions on (B, C, G, G, G) at a 40^3 grid (benchmarks/README.md); a test checks it against the convolutions.
+
+    def _full_resolution(self, grid: torch.Tensor) -> torch.Tensor:
+        """``voxel_conv`` on the grid ``(B, G^3, 10)``: ``(B, G^3, C0)``."""
+        conv = self.voxel_conv[0]
+        if conv.kernel_size == (1, 1, 1):
+            return F.gelu(_pointwise(conv, grid))
+        g, b = self.config.grid, grid.shape[0]
+        out = self.voxel_conv(grid.transpose(1, 2).reshape(b, VOXEL_CHANNELS, g, g, g))
+        return out.flatten(2).transpose(1, 2)
+
+    def _patchify(self, full: torch.Tensor) -> torch.Tensor:
+        """``patchify`` on ``(B, G^3, C0)``: the tokens ``(B, g^3, D)``, patches in x, y, z order."""
+        b, c, p = full.shape[0], full.shape[-1], self.config.patch
+        g = self.config.grid // p
+        x = full.reshape(b, g, p, g, p, g, p, c).permute(0, 1, 3, 5, 7, 2, 4, 6).reshape(b, g**3, c * p**3)
+        return F.linear(x, self.patchify.weight.flatten(1), self.patchify.bias)
+
+    def _upsample(self, tokens: torch.Tensor) -> torch.Tensor:
+        """``upsample`` (a transposed convolution, kernel = stride = patch) on ``(B, g^3, D)``: ``(B, G^3, C0)``."""
+        b, p = tokens.shape[0], self.config.patch
+        g, c = self.config.grid // p, self.upsample.out_channels
+        x = F.linear(tokens, self.upsample.weight.flatten(1).t())  # (B, g^3, C0 * p^3): (c, px, py, pz)
+        x = x.reshape(b, g, g, g, c, p, p, p).permute(0, 1, 5, 2, 6, 3, 7, 4).reshape(b, (g * p) ** 3, c)
+        return x + self.upsample.bias
 
     def _inputs(self, obs: Mapping[str, Any]):
         points, colours = self.scene_points(obs)
