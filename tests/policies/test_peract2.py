@@ -42,18 +42,30 @@ def test_the_channels_last_layers_compute_what_the_3d_convolutions_compute(voxel
     policy = _policy(grid=12, patch=3, voxel_kernel=voxel_kernel)
     g, b = policy.config.grid, 2
     grid = torch.rand(b, g**3, 10, generator=torch.Generator().manual_seed(0))
-    as_volume = lambda x: x.transpose(1, 2).reshape(b, x.shape[-1], g, g, g)  # noqa: E731
+    volume = policy.to_volume(grid)
+    torch.testing.assert_close(policy.from_volume(volume), grid, rtol=0, atol=0)
+    # the volume is in x, y, z order: voxel (x, y, z) of the volume is the voxel whose cell_of is (x, y, z)
+    cells = policy.cell_of(torch.arange(g**3))
+    torch.testing.assert_close(volume[:, :, cells[:, 0], cells[:, 1], cells[:, 2]].transpose(1, 2), grid)
     full = policy._full_resolution(grid)
-    reference = policy.voxel_conv(as_volume(grid))
-    torch.testing.assert_close(full, reference.flatten(2).transpose(1, 2))
+    reference = policy.voxel_conv(volume)
+    torch.testing.assert_close(full, policy.from_volume(reference))
     tokens = policy._patchify(full)
     torch.testing.assert_close(tokens, policy.patchify(reference).flatten(2).transpose(1, 2))
     n = g // policy.config.patch
     up = policy._upsample(tokens)
-    volume = policy.upsample(tokens.transpose(1, 2).reshape(b, -1, n, n, n))
-    torch.testing.assert_close(up, volume.flatten(2).transpose(1, 2))
+    up_volume = policy.upsample(tokens.transpose(1, 2).reshape(b, -1, n, n, n))
+    torch.testing.assert_close(up, policy.from_volume(up_volume))
     dense = F.gelu(F.linear(torch.cat([up, full], -1), policy.dense[0].weight.flatten(1), policy.dense[0].bias))
-    torch.testing.assert_close(dense, policy.dense(torch.cat([volume, reference], 1)).flatten(2).transpose(1, 2))
+    torch.testing.assert_close(dense, policy.from_volume(policy.dense(torch.cat([up_volume, reference], 1))))
+
+
+def test_flat_voxel_indices_and_cells_are_inverse():
+    policy = _policy(grid=12, patch=3)
+    flat = torch.arange(12**3)
+    cells = policy.cell_of(flat)
+    assert (cells >= 0).all() and (cells < 12).all() and len({tuple(c) for c in cells.tolist()}) == 12**3
+    assert torch.equal(policy.flat_of(cells), flat)
 
 
 def test_rotation_bins_round_trip_within_half_a_bin():

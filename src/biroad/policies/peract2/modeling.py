@@ -121,13 +121,13 @@ class PerAct2(WorkspaceBounds, Policy):
         return pcd.permute(0, 1, 3, 4, 2).flatten(1, 3), rgb.permute(0, 1, 3, 4, 2).flatten(1, 3)
 
     def voxelize(self, points: torch.Tensor, colours: torch.Tensor) -> torch.Tensor:
-        """The voxel grid ``(B, G^3, 10)``, channels last, voxels in x, y, z order (z fastest), of the points
+        """The voxel grid ``(B, G^3, 10)``, channels last, voxels in patch-major order (``flat_of``), of the points
         inside the bounds."""
         g = self.config.grid
         b = points.shape[0]
         cell = torch.floor((points - self.pos_min) / (self.pos_max - self.pos_min) * g).long()
         inside = ((cell >= 0) & (cell < g)).all(-1)
-        flat = (cell[..., 0] * g + cell[..., 1]) * g + cell[..., 2]
+        flat = self.flat_of(cell.clamp(0, g - 1))
         flat = torch.where(inside, flat, torch.full_like(flat, g**3))  # a spill voxel, dropped below
         feats = torch.cat(
             [normalise_xyz(points, self.pos_min, self.pos_max), colours, torch.ones_like(points[..., :1])], -1
@@ -135,19 +135,52 @@ class PerAct2(WorkspaceBounds, Policy):
         sums = feats.new_zeros(b, g**3 + 1, 7).scatter_add_(1, flat[..., None].expand(-1, -1, 7), feats)[:, : g**3]
         count = sums[..., 6:7]
         mean = sums[..., :6] / count.clamp(min=1.0)
-        axis = (torch.arange(g, device=points.device, dtype=torch.float32) + 0.5) / g * 2 - 1
-        index = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), dim=-1).reshape(1, g**3, 3)
+        index = (self.cell_of(torch.arange(g**3, device=points.device)).float() + 0.5) / g * 2 - 1  # (G^3, 3)
         return torch.cat([mean, (count > 0).float(), index.expand(b, -1, -1)], dim=-1)  # (B, G^3, 10)
+
+    # Voxels are numbered patch by patch (patches in x, y, z order, then the voxels inside a patch in x, y, z
+    # order), so that a patch's voxels are contiguous: the patch convolution and its transpose are then matrix
+    # products on a view, with no permutation of the full-resolution features.
+
+    def flat_of(self, cell: torch.Tensor) -> torch.Tensor:
+        """The flat (patch-major) index of integer voxel coordinates ``(..., 3)``."""
+        p = self.config.patch
+        g = self.config.grid // p
+        q, r = cell // p, cell % p
+        return ((q[..., 0] * g + q[..., 1]) * g + q[..., 2]) * p**3 + (r[..., 0] * p + r[..., 1]) * p + r[..., 2]
+
+    def cell_of(self, flat: torch.Tensor) -> torch.Tensor:
+        """The integer voxel coordinates ``(..., 3)`` of flat (patch-major) indices."""
+        p = self.config.patch
+        g = self.config.grid // p
+        patch, within = flat // p**3, flat % p**3
+        q = torch.stack([patch // (g * g), (patch // g) % g, patch % g], dim=-1)
+        r = torch.stack([within // (p * p), (within // p) % p, within % p], dim=-1)
+        return q * p + r
+
+    def to_volume(self, x: torch.Tensor) -> torch.Tensor:
+        """Channels-last voxels ``(B, G^3, C)`` (patch-major) as a volume ``(B, C, G, G, G)`` (x, y, z)."""
+        p, c, b = self.config.patch, x.shape[-1], x.shape[0]
+        g = self.config.grid // p
+        v = x.reshape(b, g, g, g, p, p, p, c).permute(0, 7, 1, 4, 2, 5, 3, 6)
+        return v.reshape(b, c, g * p, g * p, g * p)
+
+    def from_volume(self, v: torch.Tensor) -> torch.Tensor:
+        """The inverse of ``to_volume``."""
+        p, b, c = self.config.patch, v.shape[0], v.shape[1]
+        g = self.config.grid // p
+        x = v.reshape(b, c, g, p, g, p, g, p).permute(0, 2, 4, 6, 3, 5, 7, 1)
+        return x.reshape(b, (g * p) ** 3, c)
 
     def voxel_of(self, xyz: torch.Tensor) -> torch.Tensor:
         """Flat voxel indices of world positions ``(..., 3)`` (clamped into the grid)."""
         g = self.config.grid
         cell = torch.floor((xyz - self.pos_min) / (self.pos_max - self.pos_min) * g).long().clamp(0, g - 1)
-        return (cell[..., 0] * g + cell[..., 1]) * g + cell[..., 2]
+        return self.flat_of(cell)
 
     def voxel_centre(self, flat: torch.Tensor) -> torch.Tensor:
         g = self.config.grid
-        cell = torch.stack([flat // (g * g), (flat // g) % g, flat % g], dim=-1).float()
+        cell = self.cell_of(flat).float()
         return self.pos_min + (cell + 0.5) / g * (self.pos_max - self.pos_min)
 
     # -- SE(3) augmentation -----------------------------------------------------------------------------------
@@ -211,32 +244,28 @@ class PerAct2(WorkspaceBounds, Policy):
 
     # The full-resolution layers are convolutions (their weights are Conv3d's, as PerAct's), computed channels last:
     # a 1^3 convolution is a matrix product over the channels, and a patch-sized convolution with that stride (or
-    # its transpose) one over each patch's voxels. The same arithmetic, several times faster on a CPU than 3D
-    # convolutions on (B, C, G, G, G) at a 40^3 grid (benchmarks/README.md); a test checks it against the convolutions.
+    # its transpose) one over each patch's voxels, contiguous in the patch-major order. The same arithmetic, faster
+    # on a CPU than 3D convolutions on (B, C, G, G, G) at a 40^3 grid (benchmarks/README.md); a test checks it
+    # against the convolutions.
 
     def _full_resolution(self, grid: torch.Tensor) -> torch.Tensor:
         """``voxel_conv`` on the grid ``(B, G^3, 10)``: ``(B, G^3, C0)``."""
         conv = self.voxel_conv[0]
         if conv.kernel_size == (1, 1, 1):
             return F.gelu(_pointwise(conv, grid))
-        g, b = self.config.grid, grid.shape[0]
-        out = self.voxel_conv(grid.transpose(1, 2).reshape(b, VOXEL_CHANNELS, g, g, g))
-        return out.flatten(2).transpose(1, 2)
+        return self.from_volume(self.voxel_conv(self.to_volume(grid)))
 
     def _patchify(self, full: torch.Tensor) -> torch.Tensor:
         """``patchify`` on ``(B, G^3, C0)``: the tokens ``(B, g^3, D)``, patches in x, y, z order."""
-        b, c, p = full.shape[0], full.shape[-1], self.config.patch
-        g = self.config.grid // p
-        x = full.reshape(b, g, p, g, p, g, p, c).permute(0, 1, 3, 5, 7, 2, 4, 6).reshape(b, g**3, c * p**3)
-        return F.linear(x, self.patchify.weight.flatten(1), self.patchify.bias)
+        b, p = full.shape[0], self.config.patch
+        weight = self.patchify.weight.permute(0, 2, 3, 4, 1).flatten(1)  # (D, p^3 * C0): a patch's voxels, then C0
+        return F.linear(full.reshape(b, -1, p**3 * full.shape[-1]), weight, self.patchify.bias)
 
     def _upsample(self, tokens: torch.Tensor) -> torch.Tensor:
         """``upsample`` (a transposed convolution, kernel = stride = patch) on ``(B, g^3, D)``: ``(B, G^3, C0)``."""
-        b, p = tokens.shape[0], self.config.patch
-        g, c = self.config.grid // p, self.upsample.out_channels
-        x = F.linear(tokens, self.upsample.weight.flatten(1).t())  # (B, g^3, C0 * p^3): (c, px, py, pz)
-        x = x.reshape(b, g, g, g, c, p, p, p).permute(0, 1, 5, 2, 6, 3, 7, 4).reshape(b, (g * p) ** 3, c)
-        return x + self.upsample.bias
+        b, c = tokens.shape[0], self.upsample.out_channels
+        weight = self.upsample.weight.permute(0, 2, 3, 4, 1).flatten(1)  # (D, p^3 * C0)
+        return F.linear(tokens, weight.t()).reshape(b, -1, c) + self.upsample.bias
 
     def _inputs(self, obs: Mapping[str, Any]):
         points, colours = self.scene_points(obs)
