@@ -444,19 +444,18 @@ def run_experiment(
 QUICK_EPISODES = 8
 
 
-def _full_run(entry: dict[str, Any], name: str, episodes: int | None = None) -> list[tuple[str, str, list[bool]]]:
-    """A shipped model's full-run outcomes from its manifest entry, per family and configuration (the first
-    ``episodes`` of each, when given); counts alone where the manifest has no per-episode outcomes."""
+def _full_run(entry: dict[str, Any], name: str) -> tuple[dict[tuple[str, str], list[bool]], bool]:
+    """A shipped model's full-run outcomes from its manifest entry, per (family, configuration), and whether they
+    are episode by episode (else rebuilt from the counts, which give the same tables but no pairing)."""
     outcomes = entry.get("full_run_outcomes") or {}
-    rows = []
+    rows = {}
     for task, per_config in sorted(entry.get("full_run", {}).items()):
         for rc, (successes, n) in sorted(per_config.items()):
             seq = outcomes.get(task, {}).get(rc)
-            got = [c == "1" for c in seq] if seq else [True] * successes + [False] * (n - successes)
-            rows.append((task, rc, got[:episodes] if episodes is not None and seq else got))
+            rows[task, rc] = [c == "1" for c in seq] if seq else [True] * successes + [False] * (n - successes)
     if not rows:
         raise ValueError(f"pretrained {name!r}: the manifest has no full-run numbers (full_run) to compare against")
-    return rows
+    return rows, bool(outcomes)
 
 
 def run_pretrained(
@@ -499,6 +498,8 @@ def run_pretrained(
     if max_steps is not None:
         where_to["max_steps"] = max_steps
     t0 = time.perf_counter()
+    same = compared = 0  # sampled episodes whose outcome is the full run's on the same seed, of those compared
+    paired_all = True
     for name in names:
         entry = pretrained_entry(name)
         label, comp, seed = entry.get("method") or name, entry["composition"], int(entry.get("seed", 0))
@@ -508,12 +509,17 @@ def run_pretrained(
         res = evaluate(
             EvalConfig(PREFIX + name, out, tasks, episodes, method=label, composition=comp, train_seed=seed, **where_to)
         )
-        played = {(r.task, r.role_config) for r in res.records}
+        reference, paired = _full_run(entry, name)
+        paired_all = paired_all and paired
         for rec in res.records:
             sample.add(label, comp, rec.task, rec.role_config, episodes=list(rec.episodes or []), train_seed=seed)
-        for task, rc, outcomes in _full_run(entry, name):
-            if (task, rc) in played:
-                full.add(label, comp, task, rc, outcomes=outcomes, train_seed=seed)
+            if (rec.task, rec.role_config) not in reference:
+                continue
+            ref = reference[rec.task, rec.role_config]
+            full.add(label, comp, rec.task, rec.role_config, outcomes=ref, train_seed=seed)
+            pairs = list(zip(rec.outcomes or [], ref[:episodes], strict=False))  # the same seeds, in order
+            same += sum(a == b for a, b in pairs)
+            compared += len(pairs)
     sample.save(folder / "results.json", overwrite=True)  # rebuilt from the evaluation records
     write_report(sample, folder / "report")
     n_full = max(len(r.episodes or ()) for r in full.records)
@@ -523,34 +529,10 @@ def run_pretrained(
     say(per_task_table(sample))
     say(f"The same models' full runs ({n_full} + {n_full} per family, recorded in the manifest):")
     say(summary_table(full))
-    agree = _agreement(sample, names, episodes)
-    if agree is not None:
+    if paired_all and compared:
         say(
-            f"episode by episode, this machine's outcomes match the full run's on {agree[0]} of {agree[1]} episodes "
+            f"episode by episode, this machine's outcomes match the full run's on {same} of {compared} episodes "
             "(the same seeds; a different CPU or thread count rounds differently, so a few may differ)"
         )
     say(f"wall time: {(time.perf_counter() - t0) / 60:.1f} min; report: {folder / 'report'}")
     return sample, full
-
-
-def _agreement(sample: Results, names: Sequence[str], episodes: int) -> tuple[int, int] | None:
-    """Episodes of ``sample`` whose outcome is the full run's on the same seed, out of those compared."""
-    from biroad.policies.pretrained import pretrained_entry
-
-    same = total = 0
-    for name in names:
-        entry = pretrained_entry(name)
-        if not entry.get("full_run_outcomes"):
-            return None
-        label = entry.get("method") or name
-        reference = {(t, rc): o for t, rc, o in _full_run(entry, name, episodes)}
-        for rec in sample.records:
-            if (
-                rec.method == label
-                and rec.composition == entry["composition"]
-                and (rec.task, rec.role_config) in reference
-            ):
-                pairs = list(zip(rec.outcomes or [], reference[rec.task, rec.role_config], strict=False))
-                same += sum(a == b for a, b in pairs)
-                total += len(pairs)
-    return (same, total) if total else None
