@@ -1,7 +1,9 @@
 """Training step cost of every registered policy at a preset, on real batches, in one run (ratios only).
 
     OMP_NUM_THREADS=1 python benchmarks/step_cost.py --data DIR/train.zarr [--policies flow_actor pi0 act dp3 peract2]
-        [--preset cpu] [--rounds 3] [--steps 3]
+        [--preset cpu] [--rounds 3] [--steps 3] [--composition 5_5]
+
+A policy may carry config overrides, to time variants against each other: ``dp3 dp3:point_cache_mb=0``.
 
 Builds each policy as the trainer does (its config from the store's cameras, image size and history; its preset's
 batch size; its action horizon for the data), fits its normaliser, warms it up, then times interleaved rounds of
@@ -22,8 +24,25 @@ from biroad.data import KeyposeDataset, collate, open_dataset, to_device
 from biroad.policies import get_policy, list_policies
 
 
-def build(name: str, preset: str, data: str):
+def parse_spec(spec: str) -> tuple[str, dict]:
+    """``"dp3"`` or ``"dp3:point_cache_mb=0,num_points=256"``: a policy and config overrides (numbers as numbers)."""
+    name, _, rest = spec.partition(":")
+    overrides = {}
+    for item in filter(None, rest.split(",")):
+        key, _, value = item.partition("=")
+        try:
+            overrides[key] = int(value)
+        except ValueError:
+            try:
+                overrides[key] = float(value)
+            except ValueError:
+                overrides[key] = value
+    return name, overrides
+
+
+def build(spec: str, preset: str, data: str, composition: str = "5_5"):
     store = open_dataset(data, check_values=False)
+    name, overrides = parse_spec(spec)
     entry = get_policy(name)
     instructions = tuple(sorted(set(store.attrs.get("instructions", {}).values())))
     config = entry.make_config(
@@ -32,9 +51,10 @@ def build(name: str, preset: str, data: str):
         image_size=store.settings.image_size,
         nhist=store.settings.nhist,
         instructions=instructions,
+        **overrides,
     )
     horizon = entry.data_spec(config).action_horizon
-    ds = KeyposeDataset(store, composition="5_5", validate=False, action_horizon=horizon)  # small: in memory
+    ds = KeyposeDataset(store, composition=composition, validate=False, action_horizon=horizon)  # small: in memory
     torch.manual_seed(0)
     policy = entry.policy(config)
     policy.fit_normalizer(ds.normalizer_stats())
@@ -51,12 +71,13 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--steps", type=int, default=3, help="timed steps per policy and round")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--composition", default="5_5", help="the rows the batches come from (a small store: e.g. 4_4)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     names = args.policies or list_policies()
     runs = {}
     for name in names:
-        policy, ds, defaults = build(name, args.preset, args.data)
+        policy, ds, defaults = build(name, args.preset, args.data, args.composition)
         instructions = ds.instructions_by_task_id()
         b = defaults.batch_size
         n_batches = len(ds) // b

@@ -1,12 +1,14 @@
 """Training speed of a policy's ``cpu`` preset under the trainer's speed options, in one run (ratios only).
 
-Builds the same policy (same seed) once per variant — eager, ``channels_last``, ``compile``, both — warms each up
+Builds the same policy (same seed) once per variant — eager, ``channels_last``, ``compile``, both, ``fused`` (AdamW's
+fused kernel instead of its loop over parameters; joined with ``+`` to the others) — warms each up
 (compiling takes minutes), then times interleaved rounds of training steps (forward, backward, AdamW) on real
 batches of a store, and prints steps per second and the ratio to eager (medians over rounds). One thread per
 process, as the bench trains (``--jobs 2`` on 2 cores). Run it on an otherwise idle machine.
 
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/train_speed.py --data DIR/train.zarr [--policy flow_actor]
-[--variants eager channels_last compile compile+channels_last bf16 bf16+channels_last] [--rounds 6] [--steps 5]``;
+[--variants eager fused channels_last compile compile+channels_last+fused bf16 bf16+channels_last] [--rounds 6]
+[--steps 5] [--composition 50_50] [--threads 1]``;
 ``bf16`` runs the forward pass under ``torch.autocast("cpu", dtype=torch.bfloat16)``.
 """
 
@@ -44,10 +46,11 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=5, help="timed steps per variant and round")
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--composition", default="50_50", help="the training composition (a small store: e.g. 4_4)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     overrides = dict(kv.split("=", 1) for kv in args.set)
-    ds = KeyposeDataset(args.data, composition="50_50")
+    ds = KeyposeDataset(args.data, composition=args.composition)
     instructions = ds.instructions_by_task_id()
     n_batches = len(ds) // args.batch
 
@@ -66,7 +69,7 @@ def main() -> None:
         if "channels_last" in name:
             policy.to(memory_format=torch.channels_last)
         model = torch.compile(policy) if "compile" in name else policy
-        opt = torch.optim.AdamW(policy.parameters(), lr=1e-4)
+        opt = torch.optim.AdamW(policy.parameters(), lr=1e-4, **({"fused": True} if "fused" in name else {}))
         models[name] = (model, opt, "bf16" in name)
         t0 = time.perf_counter()
         for i in range(3):  # warm-up (and compilation)

@@ -179,6 +179,9 @@ def test_main_shares_the_runs_of_their_home_and_trains_per_task_methods_per_fami
     run_experiment(flow, tmp_path, workers=1, progress=False)
     flow_ckpts = tmp_path / "tiny" / "runs" / "3dfa-2_1" / "checkpoints"
     before = {p: p.stat().st_mtime_ns for p in flow_ckpts.rglob("*") if p.is_file()}
+    # the trainer's speed options change float rounding only: a run made without them is reused, not refused
+    run_experiment(flow, tmp_path, workers=1, progress=False, channels_last=True)
+    assert {p: p.stat().st_mtime_ns for p in flow_ckpts.rglob("*") if p.is_file()} == before
     main = Experiment(**{**TINY, "name": "tiny-main", "methods": (PERACT2, replace(FLOW, home="tiny")), "pool": "tiny",
                          "tasks": two})  # fmt: skip
     res = run_experiment(main, tmp_path, workers=1, progress=False)

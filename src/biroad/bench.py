@@ -231,7 +231,9 @@ def _check_same_run(run_dir: Path, cfg: Any) -> None:
         return
     saved = json.loads(path.read_text()).get("train", {})
     want = json.loads(json.dumps(dataclasses.asdict(cfg.resolved()), default=list))
-    skip = {"out", "progress"}
+    from biroad.train import SPEED_FIELDS
+
+    skip = {"out", *SPEED_FIELDS}  # how a run is computed, not what it learns
     diff = sorted(k for k in want if k not in skip and k in saved and saved[k] != want[k])
     if diff:
         theirs = ", ".join(f"{k}={saved[k]!r}" for k in diff)
@@ -301,11 +303,16 @@ def run_experiment(
     seeds: Sequence[int] | None = None,
     backend: str = "process",
     ray_address: str | None = None,
+    compile: bool = False,
+    channels_last: bool = False,
+    fused_optimizer: bool = True,
 ) -> Results:
     """Run (or resume) ``exp`` under ``root``; returns the combined results and writes the report.
     ``jobs > 1`` trains that many runs at a time, each in its own process with its share of the cores.
     ``seeds``: the training seeds of every method and composition (default: the experiment's one seed).
-    ``backend="ray"`` evaluates on Ray actors (``EvalConfig.backend``; at ``ray_address``, else locally)."""
+    ``backend="ray"`` evaluates on Ray actors (``EvalConfig.backend``; at ``ray_address``, else locally).
+    ``compile``, ``channels_last``, ``fused_optimizer``: the trainer's speed options (``TrainConfig``); they change
+    float rounding only, so runs trained with or without them are resumed and shared alike."""
     from biroad.data import CollectConfig, StoreError, collect, store_path
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
@@ -383,6 +390,9 @@ def run_experiment(
             ckpt_every=exp.val_every,
             seed=seed,
             progress=progress,
+            compile=compile,
+            channels_last=channels_last,
+            fused_optimizer=fused_optimizer,
         )
         label = method_label(spec.policy, get_policy(spec.policy).make_config(exp.preset, **spec.overrides), tcfg)
         # the experiment's own seed keeps the folder it always had, so adding seeds reuses its runs

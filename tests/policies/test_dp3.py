@@ -25,6 +25,33 @@ def test_the_cloud_is_cropped_to_the_workspace_and_sampled():
     assert (kept.abs() <= 1 + margin + 1e-5).all()
 
 
+def test_training_keeps_each_observations_samples_and_gives_the_same_points():
+    torch.manual_seed(0)
+    policy = fitted(make_policy("dp3", "debug", instructions=INSTRUCTIONS, num_points=8))
+    batch = synthetic_batch(policy, b=3)
+    fresh = policy.eval().sample_points(batch)
+    assert policy._point_cache == {}  # evaluation keeps nothing
+    policy.train()
+    first = policy.sample_points(batch)
+    assert len(policy._point_cache) == 3 and torch.equal(first, fresh)
+    # a batch of two seen rows and one new one (another camera pose): only the new one is sampled
+    other = {k: v[:1].clone() for k, v in batch.items() if isinstance(v, torch.Tensor)}
+    other["extrinsics"][:, 0, :3, 3] += 0.01
+    mixed = {k: torch.cat([batch[k][1:], other[k]]) for k in ("depth", "intrinsics", "extrinsics")}
+    want = policy.eval().sample_points(mixed)
+    calls = []
+    sample = policy._sample_points
+    policy._sample_points = lambda *a: calls.append(a[0].shape[0]) or sample(*a)
+    got = policy.train().sample_points(mixed)
+    assert calls == [1] and torch.equal(got, want)
+    assert torch.equal(policy.sample_points(batch), fresh) and calls == [1]  # all three from the cache
+    off = fitted(make_policy("dp3", "debug", instructions=INSTRUCTIONS, num_points=8, point_cache_mb=0)).train()
+    off.sample_points(batch)
+    assert off._point_cache == {}
+    with pytest.raises(ValueError, match="point_cache_mb"):
+        make_policy("dp3", "debug", point_cache_mb=-1)
+
+
 def test_the_unet_keeps_the_horizon_and_the_config_refuses_one_it_cannot_halve():
     net = ConditionalUnet1D(20, 12, (8, 16, 32), kernel=5, groups=4, step_dim=8)
     out = net(torch.randn(3, 20, 4), torch.tensor([0, 5, 9]), torch.randn(3, 12))

@@ -176,6 +176,7 @@ def _train(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         compile=args.compile,
         channels_last=args.channels_last,
+        fused_optimizer=args.fused_optimizer,
         mirror_consistency=args.mirror_consistency,
     )
     run = train(cfg, resume=args.resume)
@@ -318,6 +319,9 @@ def _bench(args: argparse.Namespace) -> int:
         seeds=args.seeds,
         backend=args.backend,
         ray_address=args.ray_address,
+        compile=args.compile,
+        channels_last=args.channels_last,
+        fused_optimizer=args.fused_optimizer,
     )
     return 0
 
@@ -525,8 +529,7 @@ def _train_args(p: argparse.ArgumentParser) -> None:
         metavar="WEIGHT",
         help="add a mirror-consistency penalty of this weight (the flow actor; 0: none)",
     )
-    p.add_argument("--compile", action="store_true", help="torch.compile the training step (minutes to compile)")
-    p.add_argument("--channels-last", action="store_true", help="convolutions in channels-last memory format")
+    _speed_args(p)
     p.add_argument("--resume", action="store_true")
     p.add_argument("--no-progress", action="store_true")
 
@@ -588,6 +591,18 @@ def _handoff_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _speed_args(p: argparse.ArgumentParser) -> None:
+    """The trainer's speed options: they change float rounding only (a run resumes with or without them)."""
+    p.add_argument("--compile", action="store_true", help="torch.compile the training step (minutes to compile)")
+    p.add_argument("--channels-last", action="store_true", help="convolutions in channels-last memory format")
+    p.add_argument(
+        "--no-fused-optimizer",
+        dest="fused_optimizer",
+        action="store_false",
+        help="AdamW's loop over parameters instead of its fused kernel (the same update to float rounding)",
+    )
+
+
 def _bench_args(p: argparse.ArgumentParser) -> None:
     from biroad.bench import EXPERIMENTS, run_experiment
 
@@ -621,6 +636,7 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="quick only: train two small models from scratch instead of evaluating the shipped pretrained ones",
     )
+    _speed_args(p)
     p.add_argument("--no-progress", action="store_true")
 
 

@@ -1,6 +1,15 @@
 """Training: the trainer, checkpoints, distributed set-up."""
 
 from biroad.policies.checkpoint import CheckpointError, load_policy, resolve_checkpoint
-from biroad.train.trainer import TrainConfig, Trainer, method_label, train
+from biroad.train.trainer import SPEED_FIELDS, TrainConfig, Trainer, method_label, train
 
-__all__ = ["CheckpointError", "TrainConfig", "Trainer", "load_policy", "method_label", "resolve_checkpoint", "train"]
+__all__ = [
+    "SPEED_FIELDS",
+    "CheckpointError",
+    "TrainConfig",
+    "Trainer",
+    "load_policy",
+    "method_label",
+    "resolve_checkpoint",
+    "train",
+]

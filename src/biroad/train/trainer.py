@@ -39,12 +39,13 @@ from biroad.policies.base import Policy, config_to_dict, get_policy, policy_labe
 from biroad.policies.checkpoint import EMA_WEIGHTS, WEIGHTS
 from biroad.train.checkpoint import load_train_state, resolve_checkpoint, save_checkpoint, set_pointer
 
-__all__ = ["EpochBatchSampler", "TrainConfig", "Trainer", "method_label", "train"]
+__all__ = ["SPEED_FIELDS", "EpochBatchSampler", "TrainConfig", "Trainer", "method_label", "train"]
 
+# fields that say how a run is computed, not what it learns (float rounding at most): a run resumes, and an experiment
+# reuses it, with other values of them
+SPEED_FIELDS = ("num_workers", "device", "progress", "compile", "channels_last", "fused_optimizer")
 # fields that may change between a run and its resumption (they do not change the training itself)
-_RESUMABLE_CHANGES = (
-    "steps", "val_every", "ckpt_every", "log_every", "num_workers", "device", "progress", "compile", "channels_last"
-)  # fmt: skip
+_RESUMABLE_CHANGES = ("steps", "val_every", "ckpt_every", "log_every", *SPEED_FIELDS)
 
 
 @dataclass(frozen=True)
@@ -81,11 +82,12 @@ class TrainConfig:
     bf16: bool | None = None  # None: on CUDA only
     method: str | None = None  # the method's name in results (default: derived)
     progress: bool = True
-    # speed, not the model: they change float rounding only (benchmarks/train_speed.py measures them)
     # a mirror-consistency penalty (EquiBim-style) of this weight: the policy's ``mirror_consistency``; 0: none
     mirror_consistency: float = 0.0
+    # speed, not the model: they change float rounding only (benchmarks/train_speed.py measures them)
     compile: bool = False  # torch.compile the training forward and backward
     channels_last: bool = False  # convolution weights and activations in channels-last memory format
+    fused_optimizer: bool = True  # AdamW's fused kernel (False: its loop over parameters)
 
     def resolved(self) -> TrainConfig:
         """Fill the preset's defaults for steps, batch size, learning rate, warm-up and EMA."""
@@ -304,7 +306,12 @@ class Trainer:
         if cfg.channels_last:
             self.policy.to(memory_format=torch.channels_last)
         self.method = method_label(cfg.policy, self.policy.config, cfg)
-        self.opt = torch.optim.AdamW(_param_groups(self.policy, cfg.weight_decay), lr=cfg.lr, betas=tuple(cfg.betas))
+        # the fused kernel (CPU and CUDA): every parameter's update in one pass, 6x faster than the loop here
+        # (benchmarks/README.md); the same update to float rounding
+        fused = {"fused": True} if cfg.fused_optimizer and self.device.type in ("cpu", "cuda") else {}
+        self.opt = torch.optim.AdamW(
+            _param_groups(self.policy, cfg.weight_decay), lr=cfg.lr, betas=tuple(cfg.betas), **fused
+        )
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, _schedule(cfg))
         self.ema = copy.deepcopy(self.policy).eval() if cfg.ema_decay else None
         self.gen = torch.Generator(device=self.device).manual_seed(cfg.seed * 1000 + self.rank)

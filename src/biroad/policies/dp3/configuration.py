@@ -28,6 +28,9 @@ class DP3Config:
     pcd_stride: int = 2
     crop_margin: float = 0.05
     num_points: int = 1024
+    # training only: each observation's samples kept after its first use (as DP3 samples its clouds once, when it
+    # preprocesses a dataset), up to this many MB; the same points, the sampling skipped. 0: sample every time
+    point_cache_mb: int = 512
 
     # encoders: DP3's PointNet (per-point MLP 64-128-256 with layer norm, max-pool, a projection), a state MLP,
     # the instruction (the mean of learned word embeddings); together the U-Net's FiLM condition
@@ -61,6 +64,8 @@ class DP3Config:
             )
         if not 1 <= self.inference_steps <= self.train_timesteps:
             raise ValueError(f"inference_steps must be 1 to train_timesteps ({self.train_timesteps})")
+        if isinstance(self.point_cache_mb, bool) or not isinstance(self.point_cache_mb, int) or self.point_cache_mb < 0:
+            raise ValueError(f"point_cache_mb is a size in MB, a whole number >= 0, got {self.point_cache_mb!r}")
         if self.image_size % self.pcd_stride:
             raise ValueError(f"image_size {self.image_size} must be divisible by pcd_stride {self.pcd_stride}")
 

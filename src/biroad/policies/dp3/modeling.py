@@ -18,6 +18,7 @@ cloud comes from the three cameras' depth; an instruction embedding joins the co
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 from collections.abc import Mapping
@@ -153,15 +154,42 @@ class DP3(WorkspaceBounds, Policy):
             2 * ARM_ACTION, cond, cfg.down_dims, cfg.kernel_size, cfg.n_groups, cfg.step_embed_dim
         )
         self._train_sched, self._sample_sched = _schedulers(cfg)
+        self._point_cache: dict[bytes, torch.Tensor] = {}  # training's sampled clouds (``sample_points``)
         self.init_workspace()
 
     # -- the condition (once per observation) -----------------------------------------------------------------
 
     def sample_points(self, obs: Mapping[str, Any]) -> torch.Tensor:
         """``num_points`` farthest-point samples ``(B, P, 3)`` of the cameras' cloud inside the workspace bounds
-        widened by ``crop_margin`` (normalised coordinates). Points outside stand in as copies of a kept one."""
+        widened by ``crop_margin`` (normalised coordinates). Points outside stand in as copies of a kept one.
+
+        In training, each observation's samples are kept after their first use (``point_cache_mb``), keyed by the
+        bytes of its depth, intrinsics and extrinsics and the crop: a row seen again (every epoch) skips the
+        sampling, most of a step's time otherwise; an augmented observation has other bytes, so its own entry."""
+        depth, intr, extr = obs["depth"].float(), obs["intrinsics"].float(), obs["extrinsics"].float()
+        if not (self.training and self.config.point_cache_mb):
+            return self._sample_points(depth, intr, extr)
+        crop = torch.cat([self.pos_min, self.pos_max]).detach().cpu().numpy().tobytes()
+        keys = [
+            hashlib.blake2b(b"".join(t[i].detach().cpu().numpy().tobytes() for t in (depth, intr, extr)) + crop,
+                            digest_size=16).digest()
+            for i in range(depth.shape[0])
+        ]  # fmt: skip
+        cache = self._point_cache
+        todo = [i for i, k in enumerate(keys) if k not in cache]
+        if todo:
+            new = self._sample_points(depth[todo], intr[todo], extr[todo])
+            room = self.config.point_cache_mb * 2**20 // (new[0].numel() * new.element_size())
+            for i, pts in zip(todo, new, strict=True):
+                if len(cache) < room:
+                    cache[keys[i]] = pts.clone()
+            fresh = dict(zip(todo, new, strict=True))
+            return torch.stack([fresh[i] if i in fresh else cache[k] for i, k in enumerate(keys)])
+        return torch.stack([cache[k] for k in keys])
+
+    def _sample_points(self, depth: torch.Tensor, intr: torch.Tensor, extr: torch.Tensor) -> torch.Tensor:
         cfg = self.config
-        pcd = depth_to_pcd(obs["depth"].float(), obs["intrinsics"].float(), obs["extrinsics"].float(), cfg.pcd_stride)
+        pcd = depth_to_pcd(depth, intr, extr, cfg.pcd_stride)
         points = pcd.permute(0, 1, 3, 4, 2).flatten(1, 3)  # (B, N, 3)
         lo, hi = self.pos_min - cfg.crop_margin, self.pos_max + cfg.crop_margin
         inside = ((points >= lo) & (points <= hi)).all(-1)  # (B, N)
