@@ -218,6 +218,23 @@ PRESETS3 = {"debug": 0, "cpu": 0, "paper": 0}
 # -- building blocks ------------------------------------------------------------------------------
 
 
+def test_rotary_angles_and_rotations_are_the_broadcast_formulas_bit_for_bit():
+    from biroad.policies.common.attention import Rotary3D
+
+    torch.manual_seed(0)
+    for head_dim, heads in ((12, 5), (15, 8)):  # cpu; paper (3 dims of each head left as they are)
+        rot = Rotary3D(head_dim, heads)
+        pos = torch.randn(2, 9, 3) * 3
+        cos, sin = rot.angles(pos)
+        a = (pos[:, :, None, :, None] * rot.freqs[None, None, :, None, :]).flatten(-2)
+        assert torch.equal(cos, a.cos()) and torch.equal(sin, a.sin())
+        x = torch.randn(2, 9, 2 * heads * head_dim).chunk(2, -1)[0].view(2, 9, heads, head_dim)  # a strided view
+        h = rot.rotated // 2
+        x1, x2, rest = x[..., :h], x[..., h : 2 * h], x[..., 2 * h :]
+        want = torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos, rest], dim=-1)
+        assert torch.equal(rot.rotate(x, cos, sin), want)
+
+
 def test_rotary_attention_depends_on_relative_positions_only():
     torch.manual_seed(0)
     for cross in (False, True):
