@@ -30,7 +30,7 @@ def test_training_keeps_each_observations_samples_and_gives_the_same_points():
     policy = fitted(make_policy("dp3", "debug", instructions=INSTRUCTIONS, num_points=8))
     batch = synthetic_batch(policy, b=3)
     fresh = policy.eval().sample_points(batch)
-    assert policy._point_cache == {}  # evaluation keeps nothing
+    assert len(policy._point_cache) == 0  # evaluation keeps nothing
     policy.train()
     first = policy.sample_points(batch)
     assert len(policy._point_cache) == 3 and torch.equal(first, fresh)
@@ -47,7 +47,7 @@ def test_training_keeps_each_observations_samples_and_gives_the_same_points():
     assert torch.equal(policy.sample_points(batch), fresh) and calls == [1]  # all three from the cache
     off = fitted(make_policy("dp3", "debug", instructions=INSTRUCTIONS, num_points=8, point_cache_mb=0)).train()
     off.sample_points(batch)
-    assert off._point_cache == {}
+    assert len(off._point_cache) == 0
     with pytest.raises(ValueError, match="point_cache_mb"):
         make_policy("dp3", "debug", point_cache_mb=-1)
 

@@ -218,6 +218,38 @@ PRESETS3 = {"debug": 0, "cpu": 0, "paper": 0}
 # -- building blocks ------------------------------------------------------------------------------
 
 
+def test_training_keeps_each_observations_scene_samples_and_they_are_the_same():
+    torch.manual_seed(0)
+    policy = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS))
+    batch = synthetic_batch(policy, b=3)
+    want = policy.eval().encode(batch)["fps_xyz"]
+    assert len(policy._fps_cache) == 0  # evaluation keeps nothing
+    policy.train()
+    assert torch.equal(policy.encode(batch)["fps_xyz"], want) and len(policy._fps_cache) == 3
+    policy._fps_cache.entries = {k: torch.zeros_like(v) for k, v in policy._fps_cache.entries.items()}
+    assert torch.equal(policy.encode(batch)["fps_xyz"][:, 0], policy.encode(batch)["scene_xyz"][:, 0])  # cached
+
+
+def test_the_per_observation_cache_computes_only_new_rows_and_keeps_to_its_size():
+    from biroad.policies.common.geometry import PerObservationCache
+
+    calls = []
+
+    def fn(x):
+        calls.append(x.shape[0])
+        return x.sum(-1)
+
+    cache = PerObservationCache(1)
+    x = torch.randn(4, 3)
+    assert torch.equal(cache(fn, x), x.sum(-1)) and calls == [4] and len(cache) == 4
+    y = torch.cat([x[2:], torch.randn(1, 3)])
+    assert torch.equal(cache(fn, y), y.sum(-1)) and calls == [4, 1]
+    assert torch.equal(cache(fn, x, extra=b"other"), x.sum(-1)) and calls == [4, 1, 4]  # another key
+    small = PerObservationCache(0)
+    small(fn, x)
+    assert len(small) == 0 and torch.equal(small(fn, x), x.sum(-1))  # no room: computed every time
+
+
 def test_rotary_angles_and_rotations_are_the_broadcast_formulas_bit_for_bit():
     from biroad.policies.common.attention import Rotary3D
 

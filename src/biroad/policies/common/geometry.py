@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Callable
+
 import roma
 import torch
 
@@ -61,3 +64,38 @@ def farthest_point_sampling(points: torch.Tensor, k: int) -> torch.Tensor:
         dist = torch.minimum(dist, d)
         current = dist.argmax(dim=1)
     return idx
+
+
+class PerObservationCache:
+    """What a function of an observation's fixed inputs gave, kept for the next time the same observation comes
+    (a training sees every row once an epoch), keyed by the bytes of those inputs, up to ``limit_mb``.
+
+    ``cache(fn, a, b, extra=...)`` returns ``fn(a, b)`` for a batch: rows seen before from the cache, the others
+    computed together (``fn`` must treat rows independently, as farthest-point sampling does) and kept while there
+    is room. An augmented observation has other bytes, so its own entry. Not part of a model's weights.
+    """
+
+    def __init__(self, limit_mb: int) -> None:
+        self.limit = limit_mb * 2**20
+        self.used = 0
+        self.entries: dict[bytes, torch.Tensor] = {}
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def __call__(self, fn: Callable[..., torch.Tensor], *inputs: torch.Tensor, extra: bytes = b"") -> torch.Tensor:
+        rows = [t.detach().cpu().numpy() for t in inputs]
+        keys = [
+            hashlib.blake2b(b"".join(r[i].tobytes() for r in rows) + extra, digest_size=16).digest()
+            for i in range(inputs[0].shape[0])
+        ]
+        todo = [i for i, k in enumerate(keys) if k not in self.entries]
+        fresh: dict[int, torch.Tensor] = {}
+        if todo:
+            fresh = dict(zip(todo, fn(*(t[todo] for t in inputs)), strict=True))
+            for i, out in fresh.items():
+                size = out.numel() * out.element_size()
+                if keys[i] not in self.entries and self.used + size <= self.limit:
+                    self.entries[keys[i]] = out.clone()
+                    self.used += size
+        return torch.stack([fresh[i] if i in fresh else self.entries[k] for i, k in enumerate(keys)])

@@ -18,7 +18,6 @@ cloud comes from the three cameras' depth; an instruction embedding joins the co
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import math
 from collections.abc import Mapping
@@ -38,7 +37,7 @@ from biroad.policies.common.actions import (
     encode_keyposes,
     normalise_xyz,
 )
-from biroad.policies.common.geometry import depth_to_pcd, farthest_point_sampling
+from biroad.policies.common.geometry import PerObservationCache, depth_to_pcd, farthest_point_sampling
 from biroad.policies.common.text import InstructionEmbedding
 from biroad.policies.dp3.configuration import INFERENCE_FIELDS, PRESETS, TRAIN_DEFAULTS, DP3Config
 
@@ -154,7 +153,7 @@ class DP3(WorkspaceBounds, Policy):
             2 * ARM_ACTION, cond, cfg.down_dims, cfg.kernel_size, cfg.n_groups, cfg.step_embed_dim
         )
         self._train_sched, self._sample_sched = _schedulers(cfg)
-        self._point_cache: dict[bytes, torch.Tensor] = {}  # training's sampled clouds (``sample_points``)
+        self._point_cache = PerObservationCache(cfg.point_cache_mb)  # training's sampled clouds (``sample_points``)
         self.init_workspace()
 
     # -- the condition (once per observation) -----------------------------------------------------------------
@@ -170,22 +169,7 @@ class DP3(WorkspaceBounds, Policy):
         if not (self.training and self.config.point_cache_mb):
             return self._sample_points(depth, intr, extr)
         crop = torch.cat([self.pos_min, self.pos_max]).detach().cpu().numpy().tobytes()
-        keys = [
-            hashlib.blake2b(b"".join(t[i].detach().cpu().numpy().tobytes() for t in (depth, intr, extr)) + crop,
-                            digest_size=16).digest()
-            for i in range(depth.shape[0])
-        ]  # fmt: skip
-        cache = self._point_cache
-        todo = [i for i, k in enumerate(keys) if k not in cache]
-        if todo:
-            new = self._sample_points(depth[todo], intr[todo], extr[todo])
-            room = self.config.point_cache_mb * 2**20 // (new[0].numel() * new.element_size())
-            for i, pts in zip(todo, new, strict=True):
-                if len(cache) < room:
-                    cache[keys[i]] = pts.clone()
-            fresh = dict(zip(todo, new, strict=True))
-            return torch.stack([fresh[i] if i in fresh else cache[k] for i, k in enumerate(keys)])
-        return torch.stack([cache[k] for k in keys])
+        return self._point_cache(self._sample_points, depth, intr, extr, extra=crop)
 
     def _sample_points(self, depth: torch.Tensor, intr: torch.Tensor, extr: torch.Tensor) -> torch.Tensor:
         cfg = self.config

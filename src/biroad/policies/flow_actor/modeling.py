@@ -34,7 +34,13 @@ from torch import nn
 from biroad.nn import BiRoAD, PairedMLP, load_weights
 from biroad.policies.base import Policy, register_policy
 from biroad.policies.common.attention import AttentionBlock, sinusoidal
-from biroad.policies.common.geometry import depth_to_pcd, farthest_point_sampling, quat_to_6d, sixd_to_quat
+from biroad.policies.common.geometry import (
+    PerObservationCache,
+    depth_to_pcd,
+    farthest_point_sampling,
+    quat_to_6d,
+    sixd_to_quat,
+)
 from biroad.policies.common.text import Tokenizer, build_vocab, words
 from biroad.policies.flow_actor.configuration import (
     INFERENCE_FIELDS,
@@ -109,6 +115,7 @@ class FlowActor(Policy):
         super().__init__(config)
         cfg = config
         c = cfg.embedding_dim
+        self._fps_cache = PerObservationCache(64)  # training's scene samples per observation (``_scene_samples``)
         self.scene = SceneEncoder(cfg)
         # absolute position of each scene token, added to its features, so attention *values* carry
         # where things are (the rotary encoding only shapes *which* tokens are attended)
@@ -205,6 +212,15 @@ class FlowActor(Policy):
         m = self.config.workspace_margin
         return torch.maximum(torch.minimum(xyz, self.pos_max + m), self.pos_min - m)
 
+    def _scene_samples(self, scene_xyz: torch.Tensor) -> torch.Tensor:
+        """Farthest-point samples ``(B, M)`` of the scene tokens' points. A training keeps each observation's
+        (they depend on its points only) and takes them from there when the row comes again, the next epoch:
+        the same indices, without the sampling's ``M`` sequential steps (about 4% of a ``cpu`` step)."""
+        k = self.config.num_scene_samples
+        if not self.training or torch.compiler.is_compiling():
+            return farthest_point_sampling(scene_xyz, k)
+        return self._fps_cache(lambda xyz: farthest_point_sampling(xyz, k), scene_xyz)
+
     # -- encoding (once per observation) ---------------------------------------------------------
 
     def encode(self, obs: Mapping[str, Any]) -> dict[str, torch.Tensor]:
@@ -234,7 +250,7 @@ class FlowActor(Policy):
         for layer in self.proprio_layers:
             tok = layer(tok, ctx=scene, pos=tok_xyz, ctx_pos=scene_xyz)
         cond = self.proprio_out(tok.flatten(1))
-        fps = farthest_point_sampling(scene_xyz.detach(), self.config.num_scene_samples)  # (B, M)
+        fps = self._scene_samples(scene_xyz.detach())  # (B, M)
         gather = fps[..., None]
         enc = {
             "scene": scene,
