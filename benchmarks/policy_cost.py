@@ -14,8 +14,14 @@ needs an accelerator; synthetic batches of the real shapes, 3 cameras at 128 x 1
     for backward plus 16 B per parameter (fp32 weights, gradients and AdamW's two moments);
 and, with ``--episodes``, evaluation episodes per minute in the simulator (one worker, cpu preset).
 
+``--trainer`` instead times the trainer's step before and after its speed-ups, in one run (the flow actor +
+BiRoAD, ``cpu``, interleaved rounds): *before* is AdamW's loop over parameters, the rotary encoding's broadcast
+angles and strided halves, the scene's farthest-point sampling every step; *after* is the trainer as it is (the
+fused AdamW kernel, the angles as one matrix product and contiguous halves, the samples kept per observation:
+the batch repeats, as every row does each epoch).
+
 Usage: ``python benchmarks/policy_cost.py [--policy flow_actor|pi0] [--presets cpu paper] [--threads 2]
-[--batch 16] [--episodes 0] [--count-only]``
+[--batch 16] [--episodes 0] [--count-only] [--trainer]``
 """
 
 from __future__ import annotations
@@ -61,6 +67,64 @@ def step_fn(policy, batch):
         opt.step()
 
     return step
+
+
+def _before_rotary(policy) -> None:
+    """The rotary encoding as it was before the speed-up (the same numbers, slower), on this policy only."""
+    import types
+
+    from biroad.policies.common.attention import Rotary3D
+
+    def angles(self, pos):
+        a = (pos[:, :, None, :, None] * self.freqs[None, None, :, None, :]).flatten(-2)
+        return a.cos(), a.sin()
+
+    def rotate(self, x, cos, sin):
+        h = self.rotated // 2
+        x1, x2, rest = x[..., :h], x[..., h : self.rotated], x[..., self.rotated :]
+        return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos, rest], dim=-1)
+
+    for m in policy.modules():
+        if isinstance(m, Rotary3D):
+            m.angles, m.rotate = types.MethodType(angles, m), types.MethodType(rotate, m)
+
+
+def trainer_speed(args) -> None:
+    """The trainer's step before and after its speed-ups (module docstring), interleaved, medians."""
+    from biroad.policies.common.geometry import PerObservationCache
+
+    batch = None
+    steps = {}
+    for variant in ("before", "after"):
+        torch.manual_seed(0)
+        policy = build("flow_actor", "cpu", True).train()
+        batch = batch if batch is not None else batch_for(policy, args.batch)
+        fused = variant == "after"
+        if not fused:
+            _before_rotary(policy)
+            policy._fps_cache = PerObservationCache(0)
+        opt = torch.optim.AdamW(policy.parameters(), lr=1e-4, fused=fused)
+
+        def step(policy=policy, opt=opt, batch=batch) -> None:
+            loss, _ = policy.compute_loss(batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        steps[variant] = step
+        step(), step()  # warm-up
+    times: dict[str, list[float]] = {v: [] for v in steps}
+    for _ in range(args.rounds):
+        for v, s in steps.items():
+            t0 = time.perf_counter()
+            s()
+            times[v].append(time.perf_counter() - t0)
+    t = {v: statistics.median(x) for v, x in times.items()}
+    print(f"\nthe trainer's step, flow actor + BiRoAD, cpu preset, batch {args.batch}, {args.threads} thread(s):")
+    print("| trainer | s/step (median) | steps/s | vs before |")
+    print("|---|---|---|---|")
+    for v, m in t.items():
+        print(f"| {v} | {m:.3f} | {1 / m:.2f} | {t['before'] / m:.2f}x |")
 
 
 def step_accounting(policy, batch) -> dict:
@@ -167,8 +231,13 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=0, help="also time this many simulator episodes")
     parser.add_argument("--count-only", action="store_true", help="only the counted table (no timing: busy machines)")
+    parser.add_argument("--trainer", action="store_true", help="only the trainer's step before/after its speed-ups")
     parser.add_argument("--memory-child", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.trainer:
+        torch.set_num_threads(args.threads)
+        trainer_speed(args)
+        return
     if args.memory_child:
         name, preset, biroad, steps = args.memory_child
         memory_child(name, preset, biroad == "1", args.batch, args.threads, int(steps))
