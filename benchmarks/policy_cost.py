@@ -69,6 +69,17 @@ def step_fn(policy, batch):
     return step
 
 
+def interleaved_medians(steps: dict, rounds: int) -> dict:
+    """Median seconds of each variant's step over ``rounds`` rounds that run every variant once, in turn."""
+    times: dict = {v: [] for v in steps}
+    for _ in range(rounds):
+        for v, s in steps.items():
+            t0 = time.perf_counter()
+            s()
+            times[v].append(time.perf_counter() - t0)
+    return {v: statistics.median(x) for v, x in times.items()}
+
+
 def _before_rotary(policy) -> None:
     """The rotary encoding as it was before the speed-up (the same numbers, slower), on this policy only."""
     import types
@@ -113,13 +124,7 @@ def trainer_speed(args) -> None:
 
         steps[variant] = step
         step(), step()  # warm-up
-    times: dict[str, list[float]] = {v: [] for v in steps}
-    for _ in range(args.rounds):
-        for v, s in steps.items():
-            t0 = time.perf_counter()
-            s()
-            times[v].append(time.perf_counter() - t0)
-    t = {v: statistics.median(x) for v, x in times.items()}
+    t = interleaved_medians(steps, args.rounds)
     print(f"\nthe trainer's step, flow actor + BiRoAD, cpu preset, batch {args.batch}, {args.threads} thread(s):")
     print("| trainer | s/step (median) | steps/s | vs before |")
     print("|---|---|---|---|")
@@ -280,13 +285,7 @@ def main() -> None:
         steps = {v: step_fn(p, batch) for v, p in pols.items()}
         for s in steps.values():  # warm-up
             s()
-        times: dict[bool, list[float]] = {False: [], True: []}
-        for _ in range(args.rounds):
-            for v, s in steps.items():
-                t0 = time.perf_counter()
-                s()
-                times[v].append(time.perf_counter() - t0)
-        t = {v: statistics.median(x) for v, x in times.items()}
+        t = interleaved_medians(steps, args.rounds)
         mem = {v: peak_mb(args, preset, v, 3) - peak_mb(args, preset, v, 0) for v in (False, True)}
         infer = {}
         one = {k: v[:1] for k, v in batch.items()}
