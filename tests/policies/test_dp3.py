@@ -52,6 +52,22 @@ def test_training_keeps_each_observations_samples_and_gives_the_same_points():
         make_policy("dp3", "debug", point_cache_mb=-1)
 
 
+def test_validations_one_call_equals_the_two_and_keeps_the_rows_samples():
+    torch.manual_seed(0)
+    policy = fitted(make_policy("dp3", "debug", instructions=INSTRUCTIONS, num_points=8)).eval()
+    batch = synthetic_batch(policy, b=3)
+    with torch.no_grad():
+        loss, info = policy.compute_loss({**batch, "generator": torch.Generator().manual_seed(5)})
+        pred = policy.predict(batch, generator=torch.Generator().manual_seed(6))
+    assert len(policy._point_cache) == 0
+    for _ in range(2):  # the second time from the kept samples
+        loss2, info2, pred2 = policy.loss_and_predict(
+            {**batch, "generator": torch.Generator().manual_seed(5)}, generator=torch.Generator().manual_seed(6)
+        )
+        assert torch.equal(loss, loss2) and info == info2 and torch.equal(pred, pred2)
+        assert len(policy._point_cache) == 3
+
+
 def test_the_unet_keeps_the_horizon_and_the_config_refuses_one_it_cannot_halve():
     net = ConditionalUnet1D(20, 12, (8, 16, 32), kernel=5, groups=4, step_dim=8)
     out = net(torch.randn(3, 20, 4), torch.tensor([0, 5, 9]), torch.randn(3, 12))

@@ -158,15 +158,16 @@ class DP3(WorkspaceBounds, Policy):
 
     # -- the condition (once per observation) -----------------------------------------------------------------
 
-    def sample_points(self, obs: Mapping[str, Any]) -> torch.Tensor:
+    def sample_points(self, obs: Mapping[str, Any], keep: bool = False) -> torch.Tensor:
         """``num_points`` farthest-point samples ``(B, P, 3)`` of the cameras' cloud inside the workspace bounds
         widened by ``crop_margin`` (normalised coordinates). Points outside stand in as copies of a kept one.
 
         In training, each observation's samples are kept after their first use (``point_cache_mb``), keyed by the
         bytes of its depth, intrinsics and extrinsics and the crop: a row seen again (every epoch) skips the
-        sampling, most of a step's time otherwise; an augmented observation has other bytes, so its own entry."""
+        sampling, most of a step's time otherwise; an augmented observation has other bytes, so its own entry.
+        ``keep``: also outside training (validation, whose rows come back every time it runs)."""
         depth, intr, extr = obs["depth"].float(), obs["intrinsics"].float(), obs["extrinsics"].float()
-        if not (self.training and self.config.point_cache_mb):
+        if not ((self.training or keep) and self.config.point_cache_mb):
             return self._sample_points(depth, intr, extr)
         crop = torch.cat([self.pos_min, self.pos_max]).detach().cpu().numpy().tobytes()
         return self._point_cache(self._sample_points, depth, intr, extr, extra=crop)
@@ -184,10 +185,10 @@ class DP3(WorkspaceBounds, Policy):
         points = torch.gather(points, 1, idx[..., None].expand(-1, -1, 3))
         return normalise_xyz(points, self.pos_min, self.pos_max)
 
-    def condition(self, obs: Mapping[str, Any]) -> torch.Tensor:
-        """The FiLM condition ``(B, encoder_dim + state_dim + instruction_dim)``."""
+    def condition(self, obs: Mapping[str, Any], keep: bool = False) -> torch.Tensor:
+        """The FiLM condition ``(B, encoder_dim + state_dim + instruction_dim)``; ``keep``: see ``sample_points``."""
         self.check_fitted()
-        cloud = self.point_proj(self.point_mlp(self.sample_points(obs)).amax(dim=1))
+        cloud = self.point_proj(self.point_mlp(self.sample_points(obs, keep)).amax(dim=1))
         proprio = encode_keyposes(obs["proprio"].float()[:, -self.config.nhist :], self.pos_min, self.pos_max)
         state = self.state_mlp(proprio.flatten(1))
         text = self.instruction(obs["instruction"], device=cloud.device)
@@ -196,6 +197,24 @@ class DP3(WorkspaceBounds, Policy):
     # -- the contract -----------------------------------------------------------------------------------------
 
     def compute_loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+        return self._loss(batch, self.condition(batch))
+
+    @torch.no_grad()
+    def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
+        """The next ``action_horizon`` keyposes ``(B, K, 2, 8)``: DDIM from noise drawn from ``generator``."""
+        return self._sample(self.condition(obs), generator)
+
+    @torch.no_grad()
+    def loss_and_predict(
+        self, batch: Mapping[str, Any], generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
+        """Validation: the condition computed once for the loss and the prediction, the cloud's samples kept for
+        the next validation of the same rows; the same numbers as ``compute_loss`` then ``predict``."""
+        cond = self.condition(batch, keep=True)
+        loss, info = self._loss(batch, cond)
+        return loss, info, self._sample(cond, generator)
+
+    def _loss(self, batch: Mapping[str, Any], cond: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.config
         a = self.target_actions(batch, cfg.action_horizon)  # (B, K, 2, 10)
         x0 = a.flatten(2).transpose(1, 2)  # (B, 20, K)
@@ -203,7 +222,7 @@ class DP3(WorkspaceBounds, Policy):
         noise = torch.randn(x0.shape, generator=gen, device=x0.device, dtype=x0.dtype)
         t = torch.randint(0, cfg.train_timesteps, (x0.shape[0],), generator=gen, device=x0.device)
         noisy = self._train_sched.add_noise(x0, noise, t)
-        pred = self.unet(noisy, t, self.condition(batch))
+        pred = self.unet(noisy, t, cond)
         err = (pred - x0).square().transpose(1, 2).unflatten(-1, (2, ARM_ACTION))  # (B, K, 2, 10)
         info = {
             "loss/pos": err[..., POS].mean().item(),
@@ -212,11 +231,8 @@ class DP3(WorkspaceBounds, Policy):
         }
         return err.mean(), info
 
-    @torch.no_grad()
-    def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
-        """The next ``action_horizon`` keyposes ``(B, K, 2, 8)``: DDIM from noise drawn from ``generator``."""
+    def _sample(self, cond: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         cfg = self.config
-        cond = self.condition(obs)
         b = cond.shape[0]
         x = torch.randn((b, 2 * ARM_ACTION, cfg.action_horizon), generator=generator, device=cond.device)
         sched = self._sample_sched
