@@ -1,4 +1,5 @@
-"""Tensor geometry shared by the policies: point clouds, rotation parametrisations, FPS."""
+"""Tensor geometry shared by the policies: point clouds, rotation parametrisations, FPS, and the per-observation
+cache a training keeps such sampled results in."""
 
 from __future__ import annotations
 
