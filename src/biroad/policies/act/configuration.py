@@ -106,7 +106,8 @@ PRESETS = {
             "backbone_widths": (16, 32, 64, 128),
             "backbone_blocks": (1, 1, 1, 1),
             "backbone_norm": "group",  # from scratch, small batches: group norm (batch statistics would drift)
-            "backbone_maxpool": False,  # 8 x 8 tokens per camera at 128 x 128 (4 x 4 with it)
+            # ResNet's own stride 32 (its max-pool): 4 x 4 tokens per camera at 128 x 128. Without it (8 x 8 tokens)
+            # a step cost 2.7x as much (2.20 against 0.81 s, benchmarks/step_cost.py), over two hours a training here
             "token_xyz": True,  # not in ACT: each token's 3D position (docs/policies.md)
             "dim": 128,
             "heads": 4,
