@@ -74,8 +74,8 @@ def _preset(base: dict[str, Any]):
     return make
 
 
-# ``paper``: PerAct2's (100^3, 2048 x 512 latents, depth 6); ``cpu``: a 40^3 grid and a small Perceiver, per task
-# within minutes on 2 cores; ``debug``: tests.
+# ``paper``: PerAct2's (100^3, 2048 x 512 latents, depth 6); ``cpu``: a 32^3 grid and a small Perceiver, the eight
+# per-task models together about one flow-actor training on 2 cores (docs/policies.md); ``debug``: tests.
 PRESETS = {
     "debug": _preset(
         {
@@ -96,10 +96,12 @@ PRESETS = {
     ),
     "cpu": _preset(
         {
-            "grid": 40,
+            # voxels of 1.8 x 3.6 x 1.5 cm over the suite's workspace; a 40^3 grid cost 1.9x the step (2.64x the flow
+            # actor's against 1.37x, benchmarks/step_cost.py), 8 x 1000 steps of it 3.6x one flow-actor training
+            "grid": 32,
             "pcd_stride": 2,
             "voxel_dim": 16,
-            "voxel_kernel": 1,  # a pointwise first layer: a 3^3 one at 40^3 costs most of the step
+            "voxel_kernel": 1,  # a pointwise first layer: a 3^3 one at this grid costs most of the step
             "patch": 4,
             "input_dim": 64,
             "latents": 64,
@@ -116,9 +118,10 @@ PRESETS = {
 
 INFERENCE_FIELDS: tuple[str, ...] = ()
 
-# ``paper``: PerAct2's recipe (LAMB at 5e-4 there; AdamW here, batch 16 across its GPUs); ``cpu``: per task, short.
+# ``paper``: PerAct2's recipe (LAMB at 5e-4 there; AdamW here, batch 16 across its GPUs); ``cpu``: per task, 750 steps,
+# so the eight families' models together take the flow actor's 6,000 multitask steps (each family its eighth).
 TRAIN_DEFAULTS: dict[str, TrainDefaults] = {
     "debug": TrainDefaults(lr=1e-3, batch_size=4, steps=4),
-    "cpu": TrainDefaults(lr=5e-4, batch_size=16, steps=1000, warmup_steps=100),
+    "cpu": TrainDefaults(lr=5e-4, batch_size=16, steps=750, warmup_steps=75),
     "paper": TrainDefaults(lr=5e-4, batch_size=16, steps=100_000, warmup_steps=3000),
 }
