@@ -216,3 +216,60 @@ def test_a_run_stopped_before_its_first_checkpoint_is_set_aside_and_trained_afre
     (stale,) = (tmp_path / "tiny" / "stale").iterdir()
     assert stale.name.startswith("3dfa-2_1-") and (stale / "metrics.jsonl").read_text() == '{"step": 1}\n'
     assert "holds no checkpoint" in capsys.readouterr().out
+
+
+def test_a_part_names_methods_and_compositions_the_experiment_has():
+    from biroad.bench import method_slugs, select_part
+
+    main = EXPERIMENTS["main"]
+    assert method_slugs(main) == [
+        "dp3",
+        "act",
+        "peract2",
+        "pi0-arch-from-scratch",
+        "pi0-arch-from-scratch-biroad",
+        "3dfa",
+        "3dfa-biroad",
+    ]
+    assert select_part(main) is None
+    part = select_part(main, ["act", "dp3", "act"], ["50_50"])
+    assert part.name == "main:dp3+act-50_50"  # the experiment's order, once each
+    assert [m.policy for m in part.methods] == ["dp3", "act"] and part.compositions == ("50_50",)
+    assert select_part(main, compositions=["95_5"]).methods == main.methods
+    with pytest.raises(ValueError, match=r"main has no method 'dp4'; its methods: dp3, act, peract2"):
+        select_part(main, ["dp4"])
+    with pytest.raises(ValueError, match=r"main has no composition '19_1'; its compositions: 50_50, 95_5"):
+        select_part(main, compositions=["19_1"])
+
+
+def test_timings_of_calls_side_by_side_add_up(tmp_path):
+    from biroad.bench import _Timings
+
+    path = tmp_path / "timings.json"
+    one, two = _Timings(path), _Timings(path)  # two parts of an experiment running at once
+    one.add("train/a", 10.0)
+    two.add("train/b", 20.0)
+    one.add("train/a", 1.0)
+    data = json.loads(path.read_text())
+    assert (data["train/a"], data["train/b"]) == (11.0, 20.0)
+    assert 0 <= data["wall"] < 60  # each call's own time once, not again with every write
+
+
+@pytest.mark.slow
+def test_a_part_trains_the_runs_of_the_whole_and_keeps_its_tables_apart(tmp_path, capsys):
+    exp = Experiment(**TINY)
+    res = run_experiment(exp, tmp_path, workers=1, progress=True, methods=["3dfa-biroad"])
+    assert capsys.readouterr().out.count("-- train") == 1 and res.methods() == ["3DFA + BiRoAD"]
+    folder = tmp_path / "tiny"
+    part = Results.load(folder / "parts" / "3dfa-biroad-2_1" / "results.json")
+    assert part.methods() == ["3DFA + BiRoAD"] and (folder / "parts" / "3dfa-biroad-2_1" / "report").is_dir()
+    assert not (folder / "results.json").exists()  # the whole's tables are not written by a part
+    ckpts = folder / "runs" / "3dfa-biroad-2_1" / "checkpoints"
+    before = {p: p.stat().st_mtime_ns for p in ckpts.rglob("*") if p.is_file()}
+    whole = run_experiment(exp, tmp_path, workers=1, progress=True)
+    out = capsys.readouterr().out
+    assert out.count("-- train") == 1 and "-- train 3DFA at 2_1" in out  # the part's run is not trained again
+    assert {p: p.stat().st_mtime_ns for p in ckpts.rglob("*") if p.is_file()} == before
+    assert whole.methods() == ["3DFA", "3DFA + BiRoAD"]
+    assert Results.load(folder / "results.json").methods() == ["3DFA", "3DFA + BiRoAD"]
+    assert {"train/3dfa-2_1", "train/3dfa-biroad-2_1"} <= set(json.loads((folder / "timings.json").read_text()))

@@ -9,8 +9,10 @@ Each experiment writes into ``<root>/<name>/``::
     eval/<method>-<comp>/ its evaluation records and results
     results.json          every method and composition together (the results-file schema)
     report/               summary and per-task tables (Markdown, LaTeX, TSV) and the bar plot
-    timings.json          seconds per stage, and ``wall``: the whole so far, less than the stages' sum
-                          when trainings run side by side (``jobs``)
+    timings.json          seconds per stage, and ``wall``: the calls' time summed, less than the stages' sum
+                          when trainings run side by side (``jobs``), more when parts ran at the same time
+    parts/<part>/         results.json and report/ of a part (``methods``, ``compositions``: ``biroad bench NAME
+                          --methods dp3 act --compositions 50_50``), whose runs are the whole experiment's
 
 Trainings run one after another, or ``jobs`` at a time in separate processes that share the cores
 (``biroad bench NAME --jobs N``): a small model uses a few cores better side by side than through one
@@ -38,7 +40,16 @@ from typing import Any
 
 from biroad.eval.results import Results
 
-__all__ = ["EXPERIMENTS", "QUICK_EPISODES", "Experiment", "MethodSpec", "run_experiment", "run_pretrained"]
+__all__ = [
+    "EXPERIMENTS",
+    "QUICK_EPISODES",
+    "Experiment",
+    "MethodSpec",
+    "method_slugs",
+    "run_experiment",
+    "run_pretrained",
+    "select_part",
+]
 
 
 @dataclass(frozen=True)
@@ -256,7 +267,7 @@ def _train_job(cfg: Any, threads: int) -> float:
     return time.perf_counter() - t0
 
 
-def _train_side_by_side(todo: list, jobs: int, timings: dict[str, float], save_timings, say) -> None:
+def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say) -> None:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -278,11 +289,87 @@ def _train_side_by_side(todo: list, jobs: int, timings: dict[str, float], save_t
                 failed.append(f"{label} at {comp}, seed {seed}: {e}")
                 say(f"   training {label} at {comp}, seed {seed} FAILED: {e} (the others go on)")
                 continue
-            timings[f"train/{key}"] = timings.get(f"train/{key}", 0.0) + seconds
-            save_timings()
-            say(f"   trained {label} at {comp}, seed {seed}, in {timings[f'train/{key}'] / 60:.1f} min")
+            total = timings.add(f"train/{key}", seconds)
+            say(f"   trained {label} at {comp}, seed {seed}, in {total[f'train/{key}'] / 60:.1f} min")
     if failed:
         raise RuntimeError("trainings failed: " + "; ".join(failed))
+
+
+class _Timings:
+    """An experiment's ``timings.json``: seconds per stage (``collect``, ``train/<run>``, ``eval/<run>``) and
+    ``wall``, summed over every call. Each change is added to what the file holds when it is written, so calls
+    running side by side (parts of one experiment) keep each other's figures."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.started = time.perf_counter()
+        self.wall_saved = 0.0  # this call's wall time already in the file
+
+    def add(self, key: str | None = None, seconds: float = 0.0) -> dict[str, float]:
+        from biroad._io import atomic_write_text
+
+        data: dict[str, float] = json.loads(self.path.read_text()) if self.path.is_file() else {}
+        if key is not None:
+            data[key] = data.get(key, 0.0) + seconds
+        wall = time.perf_counter() - self.started
+        data["wall"] = data.get("wall", 0.0) + wall - self.wall_saved
+        self.wall_saved = wall
+        atomic_write_text(self.path, json.dumps(data, indent=1))
+        return data
+
+    def save(self) -> dict[str, float]:
+        return self.add()
+
+    def timed(self, key: str, fn):
+        t0 = time.perf_counter()
+        out = fn()
+        self.add(key, time.perf_counter() - t0)
+        return out
+
+
+def _label(spec: MethodSpec, preset: str) -> str:
+    """The method's label in the tables (``method_label``: its policy, overrides and data options)."""
+    from biroad.policies import get_policy
+    from biroad.train import TrainConfig, method_label
+
+    cfg = TrainConfig(
+        data="",
+        val="",
+        out="",
+        policy=spec.policy,
+        preset=preset,
+        policy_overrides=dict(spec.overrides),
+        augment=spec.augment,
+        oversample=spec.oversample,
+        mirror_consistency=spec.mirror_consistency,
+    )
+    return method_label(spec.policy, get_policy(spec.policy).make_config(preset, **spec.overrides), cfg)
+
+
+def method_slugs(exp: Experiment) -> list[str]:
+    """The names of ``exp``'s methods for ``run_experiment(methods=...)`` (``biroad bench --methods``): the slug of
+    each method's label at the experiment's preset, e.g. ``dp3``, ``3dfa-biroad``."""
+    return [_slug(_label(spec, exp.preset)) for spec in exp.methods]
+
+
+def select_part(
+    exp: Experiment, methods: Sequence[str] | None = None, compositions: Sequence[str] | None = None
+) -> Experiment | None:
+    """``exp`` narrowed to some of its methods and compositions (named ``<experiment>:<part>``), or ``None`` for the
+    whole experiment; a name it does not have is a ValueError that lists the ones it has."""
+    if not methods and not compositions:
+        return None
+    slugs = method_slugs(exp)
+    chosen = list(dict.fromkeys(methods or slugs))
+    comps = list(dict.fromkeys(compositions or exp.compositions))
+    for what, asked, known in (("method", chosen, slugs), ("composition", comps, list(exp.compositions))):
+        bad = [x for x in asked if x not in known]
+        if bad:
+            raise ValueError(f"{exp.name} has no {what} {', '.join(map(repr, bad))}; its {what}s: {', '.join(known)}")
+    keep = tuple(m for m, slug in zip(exp.methods, slugs, strict=True) if slug in chosen)
+    comps = [c for c in exp.compositions if c in comps]  # the experiment's order
+    part = "+".join(s for s in slugs if s in chosen) + "-" + "+".join(comps)
+    return replace(exp, name=f"{exp.name}:{part}", methods=keep, compositions=tuple(comps))
 
 
 def _eval_options(workers: int, progress: bool, backend: str, ray_address: str | None) -> dict[str, Any]:
@@ -306,48 +393,43 @@ def run_experiment(
     compile: bool = False,
     channels_last: bool = False,
     fused_optimizer: bool = True,
+    methods: Sequence[str] | None = None,
+    compositions: Sequence[str] | None = None,
 ) -> Results:
     """Run (or resume) ``exp`` under ``root``; returns the combined results and writes the report.
     ``jobs > 1`` trains that many runs at a time, each in its own process with its share of the cores.
     ``seeds``: the training seeds of every method and composition (default: the experiment's one seed).
     ``backend="ray"`` evaluates on Ray actors (``EvalConfig.backend``; at ``ray_address``, else locally).
     ``compile``, ``channels_last``, ``fused_optimizer``: the trainer's speed options (``TrainConfig``); they change
-    float rounding only, so runs trained with or without them are resumed and shared alike."""
+    float rounding only, so runs trained with or without them are resumed and shared alike.
+    ``methods`` (the slugs of the methods' labels, e.g. ``dp3``, ``3dfa-biroad``: ``method_slugs(exp)``) and
+    ``compositions``: a part of the experiment, trained and evaluated in the same folders as the whole (a part done is
+    not done again by the whole); its tables go to ``<experiment>/parts/<part>/`` and the whole's stay as they are."""
     from biroad.data import CollectConfig, StoreError, collect, store_path
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
-    from biroad.policies import get_policy
     from biroad.policies.checkpoint import resolve_checkpoint
     from biroad.sim import list_tasks
-    from biroad.train import TrainConfig, method_label, train
+    from biroad.train import TrainConfig, train
 
     if not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a positive number of trainings side by side, got {jobs!r}")
     seeds = _check_seeds(exp.seed if seeds is None else seeds)
-    folder = Path(root) / exp.name
+    name = exp.name
+    folder = Path(root) / name
+    selection = select_part(exp, methods, compositions)
+    exp = selection or exp
     folder.mkdir(parents=True, exist_ok=True)
     tasks = tuple(tasks or exp.tasks or list_tasks())
     steps = steps or exp.steps
     n_eval = eval_episodes or exp.eval_episodes
-    timings_path = folder / "timings.json"
-    timings: dict[str, float] = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
-    wall0, started = timings.get("wall", 0.0), time.perf_counter()
-
-    def save_timings() -> None:
-        timings["wall"] = wall0 + time.perf_counter() - started
-        timings_path.write_text(json.dumps(timings, indent=1))
-
-    def timed(key: str, fn):
-        t0 = time.perf_counter()
-        out = fn()
-        timings[key] = timings.get(key, 0.0) + time.perf_counter() - t0
-        save_timings()
-        return out
+    timings = _Timings(folder / "timings.json")
+    timed, save_timings = timings.timed, timings.save
 
     say = print if progress else (lambda *a, **k: None)
     say(f"== {exp.name}: {exp.description}")
     say(f"   tasks {', '.join(tasks)}; results under {folder}")
-    data = Path(root) / (exp.pool or exp.name) / "data"
+    data = Path(root) / (exp.pool or name) / "data"
     owner = EXPERIMENTS[exp.pool] if exp.pool else exp  # the experiment whose pool this is: its settings
     pool = CollectConfig(
         tasks=tasks,
@@ -369,7 +451,7 @@ def run_experiment(
     plans = []  # (label, key, composition, seed, run folder, training config, eval folder, eval tasks)
     # a composition's methods of one seed next to each other: trained side by side, they share the machine alike
     for comp, seed, spec in ((c, s, m) for c in exp.compositions for s in seeds for m in exp.methods):
-        home = Path(root) / (spec.home or exp.name)
+        home = Path(root) / (spec.home or name)
         if spec.home and spec.home not in EXPERIMENTS:
             raise KeyError(f"method home {spec.home!r} is not an experiment; known: {', '.join(EXPERIMENTS)}")
         tcfg = TrainConfig(
@@ -394,7 +476,7 @@ def run_experiment(
             channels_last=channels_last,
             fused_optimizer=fused_optimizer,
         )
-        label = method_label(spec.policy, get_policy(spec.policy).make_config(exp.preset, **spec.overrides), tcfg)
+        label = _label(spec, exp.preset)
         # the experiment's own seed keeps the folder it always had, so adding seeds reuses its runs
         key = f"{_slug(label)}-{comp}" + ("" if seed == exp.seed else f"-seed{seed}")
         for part in tasks if spec.per_task else (None,):  # per task: one run per family, "<key>-<task>"
@@ -413,7 +495,7 @@ def run_experiment(
             say(f"-- train {what} at {comp}{_seed_note(seed, seeds)} ({total} steps, {exp.preset} preset)")
             todo.append(plan[:6])
     if jobs > 1 and len(todo) > 1:
-        _train_side_by_side(todo, jobs, timings, save_timings, say)
+        _train_side_by_side(todo, jobs, timings, say)
     else:
         for _, key, _, _, run_dir, tcfg in todo:
             timed(f"train/{key}", lambda tcfg=tcfg, run_dir=run_dir: train(tcfg, resume=_done_steps(run_dir) > 0))
@@ -437,15 +519,17 @@ def run_experiment(
                 train_seed=rec.train_seed,
                 meta=dict(rec.meta),
             )
-    combined.save(folder / "results.json", overwrite=True)  # rebuilt from the evaluation records
-    write_report(combined, folder / "report")
+    tables = folder / "parts" / selection.name.partition(":")[2] if selection else folder
+    tables.mkdir(parents=True, exist_ok=True)
+    combined.save(tables / "results.json", overwrite=True)  # rebuilt from the evaluation records
+    write_report(combined, tables / "report")
     say("")
     say(summary_table(combined))
     say(per_task_table(combined))
-    save_timings()
-    stages = ", ".join(f"{k} {v / 60:.1f}" for k, v in timings.items() if k != "wall")
-    say(f"wall time so far: {timings['wall'] / 60:.1f} min ({stages})")
-    say(f"report: {folder / 'report'}")
+    total = save_timings()
+    stages = ", ".join(f"{k} {v / 60:.1f}" for k, v in total.items() if k != "wall")
+    say(f"wall time so far: {total['wall'] / 60:.1f} min ({stages})")
+    say(f"report: {tables / 'report'}")
     return combined
 
 

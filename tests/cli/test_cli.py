@@ -128,3 +128,10 @@ def test_train_refuses_biroad_options_without_biroad(tmp_path, capsys):
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--placement", "late"]) == 2
     assert "give --biroad biroad" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_bench_part_names_a_method_it_has(tmp_path, capsys):
+    assert main(["bench", "main", "--root", str(tmp_path / "R"), "--methods", "dp4", "--compositions", "50_50"]) == 2
+    err = capsys.readouterr().err
+    assert "main has no method 'dp4'; its methods: dp3, act, peract2" in err
+    assert not (tmp_path / "R").exists()  # refused before anything is made

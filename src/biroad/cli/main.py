@@ -296,6 +296,8 @@ def _bench(args: argparse.Namespace) -> int:
         raise ValueError(f"--train is for `biroad bench quick` only; {args.name} always trains what it lacks")
     if args.name == "quick" and not args.train:
         if list_pretrained():
+            if args.methods or args.compositions:
+                raise ValueError("quick evaluates the shipped models together: --methods/--compositions need --train")
             run_pretrained(
                 args.root,
                 episodes=args.episodes or QUICK_EPISODES,
@@ -322,6 +324,8 @@ def _bench(args: argparse.Namespace) -> int:
         compile=args.compile,
         channels_last=args.channels_last,
         fused_optimizer=args.fused_optimizer,
+        methods=args.methods,
+        compositions=args.compositions,
     )
     return 0
 
@@ -630,6 +634,17 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
         default=None,
         help="training seeds of every method and composition (default: the experiment's, 0); each number of the "
         "tables is then the mean over seeds, with intervals over seeds and episodes. Runs already trained are kept",
+    )
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=None,
+        help="a part of the experiment: these methods only (the run folders' names, e.g. dp3 act 3dfa-biroad; a "
+        "wrong one lists them), trained and evaluated as the whole experiment would; its tables go to "
+        "ROOT/NAME/parts/",
+    )
+    p.add_argument(
+        "--compositions", nargs="+", default=None, help="a part of the experiment: these compositions only (e.g. 50_50)"
     )
     p.add_argument(
         "--train",
