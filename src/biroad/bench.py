@@ -40,6 +40,11 @@ from typing import Any
 
 from biroad.eval.results import Results
 
+try:
+    import fcntl
+except ImportError:  # not on Windows: calls side by side may then lose a timing
+    fcntl = None
+
 __all__ = [
     "EXPERIMENTS",
     "QUICK_EPISODES",
@@ -308,13 +313,16 @@ class _Timings:
     def add(self, key: str | None = None, seconds: float = 0.0) -> dict[str, float]:
         from biroad._io import atomic_write_text
 
-        data: dict[str, float] = json.loads(self.path.read_text()) if self.path.is_file() else {}
-        if key is not None:
-            data[key] = data.get(key, 0.0) + seconds
-        wall = time.perf_counter() - self.started
-        data["wall"] = data.get("wall", 0.0) + wall - self.wall_saved
-        self.wall_saved = wall
-        atomic_write_text(self.path, json.dumps(data, indent=1))
+        with open(self.path.with_name(self.path.name + ".lock"), "a") as lock:
+            if fcntl is not None:  # one call's read-add-write at a time
+                fcntl.flock(lock, fcntl.LOCK_EX)
+            data: dict[str, float] = json.loads(self.path.read_text()) if self.path.is_file() else {}
+            if key is not None:
+                data[key] = data.get(key, 0.0) + seconds
+            wall = time.perf_counter() - self.started
+            data["wall"] = data.get("wall", 0.0) + wall - self.wall_saved
+            self.wall_saved = wall
+            atomic_write_text(self.path, json.dumps(data, indent=1))
         return data
 
     def save(self) -> dict[str, float]:
