@@ -167,6 +167,25 @@ def test_an_experiment_with_a_shared_pool_trains_other_policies_on_the_same_epis
     assert {seeds(r) == seeds(owner.records[0]) for r in res.records if r.role_config == "base"} == {True}
 
 
+def test_a_part_of_fewer_families_reuses_the_pool_for_methods_trained_per_family(tmp_path):
+    from biroad.bench import PERACT2, _pool_tasks
+    from biroad.data import DemoStore, store_path
+    from biroad.data.store import StoreSettings
+
+    three = ("handover", "lift_laptop", "pick_up_plate")
+    data = tmp_path / "pool" / "data"
+    per_task = Experiment(**{**TINY, "methods": (PERACT2,), "tasks": three})
+    assert _pool_tasks(data, ("handover",), per_task) == ("handover",)  # no pool yet: collect these
+    settings = StoreSettings(split="train", tasks=three, cameras=("front",), image_size=32, nhist=1)
+    DemoStore.create_or_open(store_path(data, "train"), settings, {})
+    assert _pool_tasks(data, ("lift_laptop", "handover"), per_task) == three  # the pool as it is
+    assert _pool_tasks(data, three, per_task) == three
+    assert _pool_tasks(data, ("handover", "sweep_to_dustpan"), per_task) == ("handover", "sweep_to_dustpan")
+    mixed = Experiment(**{**TINY, "methods": (PERACT2, FLOW), "tasks": three})
+    with pytest.raises(ValueError, match=r"3DFA train one model on all of them.*--methods peract2"):
+        _pool_tasks(data, ("handover",), mixed)
+
+
 @pytest.mark.slow
 def test_main_shares_the_runs_of_their_home_and_trains_per_task_methods_per_family(tmp_path, monkeypatch):
     from dataclasses import replace
@@ -197,6 +216,15 @@ def test_main_shares_the_runs_of_their_home_and_trains_per_task_methods_per_fami
         (rec,) = [r for r in res.records if (r.method, r.task, r.role_config) == ("PerAct2", task, "base")]
         assert f"peract2-2_1-{task}" in rec.meta["checkpoint"]
     assert {"3dfa-2_1" in r.meta["checkpoint"] for r in res.records if r.method == "3DFA"} == {True}
+    # a part of fewer families, per family: the pool and the family's run as they are, its own tables
+    peract2_ckpts = tmp_path / "tiny-main" / "runs" / "peract2-2_1-handover" / "checkpoints"
+    kept = {p: p.stat().st_mtime_ns for p in peract2_ckpts.rglob("*") if p.is_file()}
+    pool_before = (tmp_path / "tiny" / "data" / "train.zarr" / "zarr.json").stat().st_mtime_ns
+    part = run_experiment(main, tmp_path, workers=1, progress=False, tasks=("handover",), methods=["peract2"])
+    assert {(r.method, r.task) for r in part.records} == {("PerAct2", "handover")}
+    assert {p: p.stat().st_mtime_ns for p in peract2_ckpts.rglob("*") if p.is_file()} == kept
+    assert (tmp_path / "tiny" / "data" / "train.zarr" / "zarr.json").stat().st_mtime_ns == pool_before
+    assert Results.load(tmp_path / "tiny-main" / "parts" / "peract2-2_1" / "results.json").tasks() == ["handover"]
     # a home run trained with other settings is refused, not resumed
     other = Experiment(**{**TINY, "name": "tiny-other", "methods": (replace(FLOW, home="tiny"),), "pool": "tiny",
                           "tasks": two, "val_every": 1})  # fmt: skip

@@ -240,6 +240,30 @@ def _set_aside_unsaved(run_dir: Path, say) -> None:
     say(f"   {run_dir} holds no checkpoint (stopped before its first save): moved to {stale}; training it afresh")
 
 
+def _pool_tasks(data: Path, tasks: tuple[str, ...], exp: Experiment) -> tuple[str, ...]:
+    """The families the experiment's pool is collected with: ``tasks``, or, where the pool already holds more
+    families than ``tasks`` (a part restricted with ``--tasks``), the pool's own, so it is reused as it is. Only
+    methods trained one model per family can take such a subset: a multitask model on fewer families would be
+    another run in the whole's folder."""
+    from biroad.data import open_dataset, store_path
+
+    train_store = store_path(data, "train")
+    if not (train_store / "zarr.json").is_file():
+        return tasks
+    held = open_dataset(train_store, check_values=False).tasks
+    if held == tasks or not set(tasks) < set(held):
+        return tasks  # the same families, or others: collect (and let the store say what differs)
+    multitask = [_label(m, exp.preset) for m in exp.methods if not m.per_task]
+    if multitask:
+        raise ValueError(
+            f"--tasks {' '.join(tasks)}: the pool under {data} holds {', '.join(held)}, and "
+            f"{', '.join(multitask)} train one model on all of them, so a subset of families would be another run "
+            "in the whole's folder; restrict --tasks only for methods trained per family (e.g. --methods peract2), "
+            "or run the subset under another --root"
+        )
+    return held
+
+
 def _check_same_run(run_dir: Path, cfg: Any) -> None:
     """Refuse to resume or reuse a run folder that another training configuration made (a shared ``home``)."""
     path = run_dir / "config.json"
@@ -439,8 +463,9 @@ def run_experiment(
     say(f"   tasks {', '.join(tasks)}; results under {folder}")
     data = Path(root) / (exp.pool or name) / "data"
     owner = EXPERIMENTS[exp.pool] if exp.pool else exp  # the experiment whose pool this is: its settings
+    pool_tasks = _pool_tasks(data, tasks, exp)
     pool = CollectConfig(
-        tasks=tasks,
+        tasks=pool_tasks,
         out=data,
         train_episodes=owner.train_episodes,
         val_episodes=owner.val_episodes,

@@ -626,7 +626,13 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--steps", type=int, default=None, help="training steps (default: the experiment's)")
     p.add_argument("--episodes", type=int, default=None, help="evaluation episodes per task and configuration")
-    p.add_argument("--tasks", nargs="+", default=None, help="restrict to these tasks")
+    p.add_argument(
+        "--tasks",
+        nargs="+",
+        default=None,
+        help="restrict to these tasks (with a pool already collected for more: a part of methods trained per "
+        "family, its runs the whole's)",
+    )
     p.add_argument(
         "--seeds",
         type=int,
