@@ -301,3 +301,49 @@ def test_a_part_trains_the_runs_of_the_whole_and_keeps_its_tables_apart(tmp_path
     assert whole.methods() == ["3DFA", "3DFA + BiRoAD"]
     assert Results.load(folder / "results.json").methods() == ["3DFA", "3DFA + BiRoAD"]
     assert {"train/3dfa-2_1", "train/3dfa-biroad-2_1"} <= set(json.loads((folder / "timings.json").read_text()))
+
+
+@pytest.mark.slow
+def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, capsys):
+    """``--reuse``: a part's results file, made under one root (a machine gone since), stands for its runs under
+    another root with the same pool; another pool, other settings or other held-out episodes are refused."""
+    import shutil
+
+    exp = Experiment(**TINY)
+    there, here = tmp_path / "there", tmp_path / "here"
+    run_experiment(exp, there, workers=1, progress=False, methods=["3dfa-biroad"])
+    part = there / "tiny" / "parts" / "3dfa-biroad-2_1" / "results.json"
+    made = Results.load(part)
+    prov = made.records[0].meta["bench"]
+    assert prov["run"] == "3dfa-biroad-2_1" and prov["train"]["steps"] == 2 and prov["train_seconds"] > 0
+    assert set(prov["pool"]) == {"train", "val"} and prov["policy_config"]["biroad"] == "biroad"
+    committed = tmp_path / "committed.json"
+    shutil.copy(part, committed)
+    shutil.copytree(there / "tiny" / "data", here / "tiny" / "data")  # the same pool, as collected again
+    shutil.rmtree(there)
+    whole = run_experiment(exp, here, workers=1, progress=True, reuse=[committed])
+    out = capsys.readouterr().out
+    assert "3DFA + BiRoAD at 2_1: reused (run 3dfa-biroad-2_1" in out
+    assert out.count("-- train") == 1 and "-- train 3DFA at 2_1" in out
+    assert not (here / "tiny" / "runs" / "3dfa-biroad-2_1").exists()
+    assert whole.methods() == ["3DFA", "3DFA + BiRoAD"]
+    for rec in made.records:  # the same episodes, the same outcomes, the provenance as it was made
+        again = next(r for r in whole.records if r.key == rec.key)
+        assert again.episodes == rec.episodes and again.meta["bench"] == prov
+    # other held-out episodes, other settings, another pool, a file without provenance: refused, with the way out
+    with pytest.raises(ValueError, match=r"evaluated on 1 episodes of handover/base.*give --episodes 1"):
+        run_experiment(exp, here, workers=1, progress=False, reuse=[committed], eval_episodes=2)
+    part_only = {"workers": 1, "progress": False, "methods": ["3dfa-biroad"]}
+    with pytest.raises(ValueError, match=r"other training settings \(schedule_steps: 2 there, 3 here; steps: 2 there"):
+        run_experiment(replace(exp, steps=3), here, reuse=[committed], **part_only)
+    raw = json.loads(committed.read_text())
+    for rec in raw["records"]:
+        rec["meta"]["bench"]["pool"]["train"] = "0" * 64
+    (tmp_path / "other_pool.json").write_text(json.dumps(raw))
+    with pytest.raises(ValueError, match=r"another pool \(train: '0000"):
+        run_experiment(exp, here, reuse=[tmp_path / "other_pool.json"], **part_only)
+    for rec in raw["records"]:
+        del rec["meta"]["bench"]
+    (tmp_path / "legacy.json").write_text(json.dumps(raw))
+    with pytest.raises(ValueError, match=r"carry no bench provenance"):
+        run_experiment(exp, here, reuse=[tmp_path / "legacy.json"], **part_only)

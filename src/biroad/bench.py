@@ -284,6 +284,118 @@ def _check_same_run(run_dir: Path, cfg: Any) -> None:
         )
 
 
+def _run_identity(cfg: Any) -> dict[str, Any]:
+    """What a training run learns from, as JSON: its resolved training settings less where it is written and how it
+    is computed (``SPEED_FIELDS``), and its policy's config at the preset (the preset's values, not only its name).
+    Where the data is does not count here: the pool's digest does (``_provenance``)."""
+    from biroad.policies import get_policy
+    from biroad.policies.base import config_to_dict
+    from biroad.train import SPEED_FIELDS
+
+    train = json.loads(json.dumps(dataclasses.asdict(cfg.resolved()), default=list))
+    for k in ("out", "data", "val", *SPEED_FIELDS):
+        train.pop(k, None)
+    policy = config_to_dict(get_policy(cfg.policy).make_config(cfg.preset, **cfg.policy_overrides))
+    return {"train": train, "policy_config": json.loads(json.dumps(policy, default=list))}
+
+
+# the fields of a run's provenance (a results record's ``meta["bench"]``) that must agree for ``--reuse``
+_REUSE_FIELDS = (
+    ("pool", "another pool"),
+    ("train", "other training settings"),
+    ("policy_config", "another policy config"),
+)
+
+
+def _bench_meta(experiment: str, run_dir: Path, prov: dict[str, Any], spent: dict[str, float]) -> dict[str, Any]:
+    """A record's ``meta["bench"]``: which run of which experiment it is and what the run was made from (the pool's
+    digest, its settings), the code that trained it (its config.json's, None before runs recorded it) and the code
+    that evaluated it, with its training time where this root timed it (``--reuse`` reads it)."""
+    from biroad._code import code_version
+
+    seconds = spent.get(f"train/{run_dir.name}")
+    trained = json.loads((run_dir / "config.json").read_text()).get("code") or {}
+    return {
+        "experiment": experiment.partition(":")[0],
+        "run": run_dir.name,
+        **prov,
+        "trained_commit": trained.get("commit"),
+        "commit": code_version()["commit"],
+        "biroad_version": code_version()["biroad_version"],
+        "train_seconds": round(seconds, 1) if seconds is not None else None,
+    }
+
+
+def _load_reuse(paths: Sequence[str | Path]) -> dict[tuple[str, str, int, str], list[tuple[Any, str]]]:
+    """The records of committed results files (``--reuse``) by (method, composition, training seed, run), each with
+    the file it came from. A record without a bench provenance cannot stand for a run: it is kept under run ``""``
+    so that the check can say so."""
+    found: dict[tuple[str, str, int, str], list[tuple[Any, str]]] = {}
+    for path in paths:
+        for rec in Results.load(path).records:
+            run = (rec.meta.get("bench") or {}).get("run", "")
+            found.setdefault((rec.method, rec.composition, rec.train_seed, run), []).append((rec, str(path)))
+    return found
+
+
+def _reusable(
+    found: dict[tuple[str, str, int, str], list[tuple[Any, str]]],
+    label: str,
+    comp: str,
+    seed: int,
+    run: str,
+    want: dict[str, Any],
+    eval_tasks: Sequence[str],
+    n_eval: int,
+) -> list[Any] | None:
+    """The committed records that stand for run ``run`` (``--reuse``): None when no file holds it; a ValueError, with
+    what differs and the way out, when one does but they were made on another pool, with other settings or on other
+    held-out episodes (training it here instead would be a surprise hour of compute)."""
+    from biroad.data import eval_episodes
+    from biroad.roles import ROLE_CONFIGS
+
+    hits = found.get((label, comp, seed, run), [])
+    where = f"{label} at {comp}, seed {seed} (run {run})"
+    if not hits:
+        legacy = found.get((label, comp, seed, ""), [])
+        if legacy:
+            raise ValueError(
+                f"--reuse {legacy[0][1]}: its records of {label} at {comp}, seed {seed} carry no bench provenance "
+                "(pool digest, training settings; results files written before biroad bench recorded them), so "
+                "they cannot stand for a run; leave the file out to train the run here"
+            )
+        return None
+    files = sorted({f for _, f in hits})
+    if len(files) > 1:
+        raise ValueError(f"--reuse: {where} is in {' and '.join(files)}; give one of them")
+    recs = [r for r, _ in hits]
+    for rec in recs:
+        prov = rec.meta["bench"]
+        for key, what in _REUSE_FIELDS:
+            if prov.get(key) != want[key]:
+                theirs, ours = prov.get(key) or {}, want[key]
+                keys = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+                diff = "; ".join(f"{k}: {theirs.get(k)!r} there, {ours.get(k)!r} here" for k in keys[:6])
+                raise ValueError(
+                    f"--reuse {files[0]}: {where} was made with {what} ({diff}); it cannot stand for this "
+                    "run: leave the file out to train the run here, or run the experiment as that file's was"
+                )
+    have = {(r.task, r.role_config): r for r in recs}
+    need = [(t, rc) for t in eval_tasks for rc in ROLE_CONFIGS]
+    missing = [f"{t}/{rc}" for t, rc in need if (t, rc) not in have]
+    if missing:
+        raise ValueError(f"--reuse {files[0]}: {where} has no records of {', '.join(missing)}")
+    for t, rc in need:
+        seeds = [e.get("seed") for e in have[t, rc].episodes or []]
+        if seeds != eval_episodes(t, rc, n_eval):
+            raise ValueError(
+                f"--reuse {files[0]}: {where} was evaluated on {len(seeds)} episodes of {t}/{rc} (seeds "
+                f"{seeds[:1]}...), this call on the first {n_eval} of the held-out range: give --episodes "
+                f"{len(seeds)} to reuse it, or leave the file out"
+            )
+    return [have[k] for k in need]
+
+
 def _train_job(cfg: Any, threads: int) -> float:
     """One training run in a process of its own (``jobs > 1``); returns its seconds."""
     import torch
@@ -427,6 +539,7 @@ def run_experiment(
     fused_optimizer: bool = True,
     methods: Sequence[str] | None = None,
     compositions: Sequence[str] | None = None,
+    reuse: Sequence[str | Path] = (),
 ) -> Results:
     """Run (or resume) ``exp`` under ``root``; returns the combined results and writes the report.
     ``jobs > 1`` trains that many runs at a time, each in its own process with its share of the cores.
@@ -436,8 +549,13 @@ def run_experiment(
     float rounding only, so runs trained with or without them are resumed and shared alike.
     ``methods`` (the slugs of the methods' labels, e.g. ``dp3``, ``3dfa-biroad``: ``method_slugs(exp)``) and
     ``compositions``: a part of the experiment, trained and evaluated in the same folders as the whole (a part done is
-    not done again by the whole); its tables go to ``<experiment>/parts/<part>/`` and the whole's stay as they are."""
-    from biroad.data import CollectConfig, StoreError, collect, store_path
+    not done again by the whole); its tables go to ``<experiment>/parts/<part>/`` and the whole's stay as they are.
+    ``reuse``: results files written by this function (a part's ``results.json``, committed), whose records stand
+    for runs that are not under ``root`` (another machine's, another session's): each record's ``meta["bench"]``
+    says which run it is, the pool's digest (``store_digest``), the run's settings and the code's commit; a run is
+    taken from them, neither trained nor evaluated here, only where the pool's digest, the settings and the
+    held-out episodes agree (else a ValueError says what differs). A run trained under ``root`` comes first."""
+    from biroad.data import CollectConfig, StoreError, collect, store_digest, store_path
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
     from biroad.policies.checkpoint import resolve_checkpoint
@@ -481,6 +599,8 @@ def run_experiment(
             f"{err}. The pool under {data} no longer matches this code or these tasks: run the experiment under "
             "another results folder (--root NEW); the runs and results already under this one stay as they are"
         ) from err
+    pool_digest = {split: store_digest(store_path(data, split)) for split in ("train", "val")}
+    found = _load_reuse(reuse)
     plans = []  # (label, key, composition, seed, run folder, training config, eval folder, eval tasks)
     # a composition's methods of one seed next to each other: trained side by side, they share the machine alike
     for comp, seed, spec in ((c, s, m) for c in exp.compositions for s in seeds for m in exp.methods):
@@ -519,10 +639,21 @@ def run_experiment(
             _check_same_run(run_dir, run_cfg)
             plans.append((label, k, comp, seed, run_dir, run_cfg, home / "eval" / k, run_cfg.tasks))
     todo = []
+    reused: dict[str, list[Any]] = {}  # run -> its committed records (``reuse``)
+    provenance: dict[str, dict[str, Any]] = {}
     for plan in plans:
-        label, key, comp, seed, run_dir, tcfg = plan[:6]
+        label, key, comp, seed, run_dir, tcfg, _, eval_tasks = plan
+        provenance[key] = {"pool": pool_digest, **_run_identity(tcfg)}
         _set_aside_unsaved(run_dir, say)
         total = tcfg.resolved().steps
+        if _done_steps(run_dir) < total and found:
+            recs = _reusable(found, label, comp, seed, key, provenance[key], eval_tasks, n_eval)
+            if recs is not None:
+                made = recs[0].meta["bench"]
+                code = made.get("trained_commit") or made.get("commit")
+                say(f"-- {label} at {comp}{_seed_note(seed, seeds)}: reused (run {key}, code {code})")
+                reused[key] = recs
+                continue
         if _done_steps(run_dir) < total:
             what = label if tcfg.tasks == tasks else f"{label} on {', '.join(tcfg.tasks)}"
             say(f"-- train {what} at {comp}{_seed_note(seed, seeds)} ({total} steps, {exp.preset} preset)")
@@ -534,7 +665,20 @@ def run_experiment(
             timed(f"train/{key}", lambda tcfg=tcfg, run_dir=run_dir: train(tcfg, resume=_done_steps(run_dir) > 0))
     combined = Results(tasks=list(tasks))
     where_to = _eval_options(workers, progress, backend, ray_address)
+    spent = timings.add()
     for label, key, comp, seed, run_dir, _, eval_dir, eval_tasks in plans:
+        if key in reused:
+            for rec in reused[key]:
+                combined.add(
+                    rec.method,
+                    rec.composition,
+                    rec.task,
+                    rec.role_config,
+                    episodes=list(rec.episodes or []),
+                    train_seed=rec.train_seed,
+                    meta=dict(rec.meta),
+                )
+            continue
         resolve_checkpoint(run_dir)
         where = "per family" if eval_tasks == tasks else f"of {', '.join(eval_tasks)}"
         say(f"-- evaluate {label} at {comp}{_seed_note(seed, seeds)} ({n_eval} + {n_eval} episodes {where})")
@@ -550,7 +694,7 @@ def run_experiment(
                 rec.role_config,
                 episodes=list(rec.episodes or []),
                 train_seed=rec.train_seed,
-                meta=dict(rec.meta),
+                meta={**rec.meta, "bench": _bench_meta(name, run_dir, provenance[key], spent)},
             )
     tables = folder / "parts" / selection.name.partition(":")[2] if selection else folder
     tables.mkdir(parents=True, exist_ok=True)

@@ -148,9 +148,33 @@ def test_a_longer_history_holds_the_same_states_further_back(pool, tmp_path):
 
 @pytest.mark.slow
 def test_same_arrays_whatever_the_worker_count(pool, tmp_path):
+    from biroad.data import store_digest
+
     collect(tiny_config(tmp_path / "w2", workers=2), progress=False)
     for split in ("train", "val"):
         assert_same_store(store_path(pool, split), store_path(tmp_path / "w2", split))
+        assert store_digest(store_path(pool, split)) == store_digest(store_path(tmp_path / "w2", split))
+
+
+def test_a_store_digest_is_its_content_and_is_kept_until_the_store_changes(pool, tmp_path):
+    import shutil
+
+    from biroad.data import store_digest
+
+    train = store_path(pool, "train")
+    digest = store_digest(train)
+    kept = train.with_name(train.name + ".digest.json")
+    assert kept.is_file() and json.loads(kept.read_text())["digest"] == digest
+    assert store_digest(train) == digest and store_digest(store_path(pool, "val")) != digest
+    copy = tmp_path / "copy" / "train.zarr"  # another machine's copy, byte for byte: the same digest
+    shutil.copytree(train, copy)
+    assert store_digest(copy) == digest
+    # a row changed in place (not through collection): the kept digest is not read back, the new one differs
+    import zarr
+
+    arr = zarr.open_group(str(copy), mode="r+")["action"]
+    arr[0] = arr[0] + 1
+    assert store_digest(copy) != digest
 
 
 @pytest.mark.slow

@@ -326,6 +326,7 @@ def _bench(args: argparse.Namespace) -> int:
         fused_optimizer=args.fused_optimizer,
         methods=args.methods,
         compositions=args.compositions,
+        reuse=args.reuse or (),
     )
     return 0
 
@@ -651,6 +652,16 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--compositions", nargs="+", default=None, help="a part of the experiment: these compositions only (e.g. 50_50)"
+    )
+    p.add_argument(
+        "--reuse",
+        nargs="+",
+        default=None,
+        metavar="RESULTS",
+        help="results files a bench wrote (a part's results.json, committed; e.g. docs/results/*.json) whose runs "
+        "stand for runs not under ROOT: a run is taken from them, neither trained nor evaluated, where the pool's "
+        "digest, its training settings and the held-out episodes agree (else it says what differs); the tables "
+        "then put them beside the runs trained here",
     )
     p.add_argument(
         "--train",

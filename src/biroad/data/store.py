@@ -18,6 +18,8 @@ Layout of ``<split>.zarr/``::
     roles/       (N, 2)              int8      role index of the left and the right arm (analysis only)
     manifest/zarr.json        attributes: what is committed (the episode table, failed seeds, rows)
 
+Beside it, ``<split>.zarr.digest.json`` keeps the store's content digest once computed (``store_digest``).
+
 Rows beyond the manifest's row count are leftovers of an interrupted write and are ignored (and
 overwritten when collection resumes). Every file is replaced atomically (Zarr's local store writes a
 temporary file and renames it), and the manifest is written after an episode's rows, so a store is
@@ -26,6 +28,7 @@ always consistent with its manifest.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -423,3 +426,46 @@ def store_path(root: str | os.PathLike[str], split: str) -> Path:
 def check_tasks(tasks: Sequence[str]) -> None:
     if len(set(tasks)) != len(tasks):
         raise ValueError(f"tasks repeat: {list(tasks)}")
+
+
+DIGEST_SUFFIX = ".digest.json"  # beside the store (<split>.zarr.digest.json): its digest and what it was computed for
+_DIGEST_ROWS = 1024  # rows hashed at a time
+
+
+def _manifest_key(store: DemoStore) -> str:
+    """What the digest covers (settings and manifest), hashed, and what the files are now (their number, sizes and
+    latest change): the kept digest is read back only while neither changed."""
+    import hashlib
+
+    text = json.dumps({"settings": store.settings.to_json(), "manifest": store.manifest.to_json()}, sort_keys=True)
+    files = [p.stat() for p in store.path.rglob("*") if p.is_file()]
+    stamp = f"{len(files)}:{sum(f.st_size for f in files)}:{max((f.st_mtime_ns for f in files), default=0)}"
+    return hashlib.sha256(text.encode()).hexdigest() + ":" + stamp
+
+
+def store_digest(path: str | Path) -> str:
+    """A SHA-256 of what a store holds: its settings, its manifest and every committed row of every array, byte
+    for byte. Two stores with one digest train the same model, so a run trained on one stands for a run on the
+    other (``biroad bench --reuse``); collection is deterministic, so the same pool collected again on the same
+    platform has the same digest. Computed once: it is kept beside the store, in ``<split>.zarr.digest.json``
+    (where it can be written) and read back while the manifest and the store's files are as they were."""
+    import hashlib
+
+    store = open_dataset(path, check_values=False)
+    key = _manifest_key(store)
+    cache = store.path.with_name(store.path.name + DIGEST_SUFFIX)
+    try:
+        saved = json.loads(cache.read_text())
+        if saved.get("manifest") == key and isinstance(saved.get("digest"), str):
+            return saved["digest"]
+    except (OSError, ValueError):
+        pass
+    h = hashlib.sha256(key.partition(":")[0].encode())
+    for name in row_arrays(store.settings):
+        h.update(name.encode())
+        for start in range(0, store.num_rows, _DIGEST_ROWS):
+            h.update(np.ascontiguousarray(store.read(name, slice(start, start + _DIGEST_ROWS))).tobytes())
+    digest = h.hexdigest()
+    with contextlib.suppress(OSError):  # a read-only store: computed again next time
+        cache.write_text(json.dumps({"manifest": key, "digest": digest}) + "\n")
+    return digest

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from biroad._code import code_version
 from biroad._progress import progress_bar
 from biroad.data import KeyposeDataset, collate, open_dataset, to_device
 from biroad.data.store import StoreSettings
@@ -331,6 +332,7 @@ class Trainer:
                 "policy_config": config_to_dict(self.policy.config),
                 "method": self.method,
                 "dataset": self.dataset.summary(),
+                "code": code_version(),  # which code trained it (``biroad bench`` results record it)
             }
             (self.run_dir / "config.json").write_text(json.dumps(record, indent=1, default=str))
 
