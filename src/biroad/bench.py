@@ -234,6 +234,9 @@ def _set_aside_unsaved(run_dir: Path, say) -> None:
     to ``<experiment>/stale/<run>-<time>`` (kept, not deleted) so the run starts afresh."""
     if not run_dir.is_dir() or (run_dir / "last.json").is_file():
         return
+    from biroad.train import check_unlocked
+
+    check_unlocked(run_dir)  # a training that has not saved yet is not a stale folder: refused, with who holds it
     stale = run_dir.parent.parent / "stale" / f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     stale.parent.mkdir(parents=True, exist_ok=True)
     run_dir.rename(stale)

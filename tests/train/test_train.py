@@ -82,6 +82,35 @@ def test_never_overwrites_and_refuses_other_settings(tiny_store, tmp_path):
         train(cfg(tiny_store, tmp_path / "new", steps=2), resume=True)
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="the run folder's lock is fcntl's")
+def test_a_run_folder_another_process_is_training_is_refused(tiny_store, tmp_path):
+    import fcntl
+
+    from biroad.bench import _set_aside_unsaved
+    from biroad.train import RunLockedError, check_unlocked
+
+    out = tmp_path / "r"
+    out.mkdir()
+    with open(out / "train.lock", "w") as held:  # another process's training, as far as the lock can tell
+        held.write("pid 12345 on elsewhere since 2026-12-19 22:00:00\n")
+        held.flush()
+        fcntl.flock(held, fcntl.LOCK_EX)
+        with pytest.raises(RunLockedError, match=r"being trained by another process \(pid 12345 on elsewhere"):
+            train(cfg(tiny_store, out, steps=2))
+        with pytest.raises(RunLockedError, match="stop its process group"):
+            check_unlocked(out)
+        with pytest.raises(RunLockedError):  # a bench does not set it aside as a folder stopped before its save
+            _set_aside_unsaved(out, print)
+        assert out.is_dir() and not (out / "config.json").exists()
+    train(cfg(tiny_store, out, steps=2))  # the holder gone: trained, and the lock given back when it returns
+    check_unlocked(out)
+    assert "pid" in (out / "train.lock").read_text()
+    train(cfg(tiny_store, out, steps=2), resume=True)  # already trained: nothing to do, the lock given back
+    with pytest.raises(FileExistsError):  # a refusal gives the lock back too
+        train(cfg(tiny_store, out, steps=2))
+    check_unlocked(out)
+
+
 def test_refuses_a_validation_store_collected_otherwise(tiny_store, tmp_path, monkeypatch):
     from biroad import sim
     from biroad.data import CollectConfig, collect

@@ -40,7 +40,16 @@ from biroad.policies.base import Policy, config_to_dict, get_policy, policy_labe
 from biroad.policies.checkpoint import EMA_WEIGHTS, WEIGHTS
 from biroad.train.checkpoint import load_train_state, resolve_checkpoint, save_checkpoint, set_pointer
 
-__all__ = ["SPEED_FIELDS", "EpochBatchSampler", "TrainConfig", "Trainer", "method_label", "train"]
+__all__ = [
+    "SPEED_FIELDS",
+    "EpochBatchSampler",
+    "RunLockedError",
+    "TrainConfig",
+    "Trainer",
+    "check_unlocked",
+    "method_label",
+    "train",
+]
 
 # fields that say how a run is computed, not what it learns (float rounding at most): a run resumes, and an experiment
 # reuses it, with other values of them
@@ -215,6 +224,57 @@ class _WithMirrorConsistency(nn.Module):
         return loss + self.weight * penalty, {**info, "loss/mirror_consistency": penalty.item()}
 
 
+LOCK_FILE = "train.lock"  # held (flock) by the process training the run; the file stays, the lock goes with it
+
+
+class RunLockedError(RuntimeError):
+    """Another process is training the same run folder."""
+
+
+class _RunLock:
+    """An exclusive lock on a run folder while one process trains it, so a second training of the same folder (a
+    bench started twice, a stray process of one that was stopped) is refused instead of both writing its
+    checkpoints. ``fcntl.flock``: released when the process ends, however it ends; not on Windows."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.file = None
+        try:
+            import fcntl
+        except ImportError:
+            return
+        run_dir.mkdir(parents=True, exist_ok=True)
+        path = run_dir / LOCK_FILE
+        f = open(path, "a+")  # noqa: SIM115 (held open for the training's duration)
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.seek(0)
+            holder = f.read().strip() or "unknown"
+            f.close()
+            raise RunLockedError(
+                f"{run_dir} is being trained by another process ({holder}); wait for it to finish or stop it "
+                "(a bench's trainings run in processes of their own: stop its process group), then run this again"
+            ) from None
+        import socket
+
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        f.flush()
+        self.file = f
+
+    def release(self) -> None:
+        if self.file is not None:
+            self.file.close()  # closing the file releases the lock
+            self.file = None
+
+
+def check_unlocked(run_dir: str | os.PathLike[str]) -> None:
+    """A ``RunLockedError`` if a process is training ``run_dir`` now (before moving or resuming a run folder)."""
+    if (Path(run_dir) / LOCK_FILE).is_file():
+        _RunLock(Path(run_dir)).release()
+
+
 class Trainer:
     """One training run (``train`` is the usual way in): ``Trainer(cfg, resume=...)`` sets up the data, the
     policy and the optimiser and starts or resumes the run; ``fit()`` trains to ``cfg.steps``."""
@@ -227,6 +287,14 @@ class Trainer:
             torch.distributed.init_process_group(backend)
         self.device = _device(cfg, self.local_rank)
         self.run_dir = Path(cfg.out)
+        self._lock = _RunLock(self.run_dir) if self.rank == 0 else None
+        try:
+            self._open(resume)
+        except BaseException:
+            self.release()
+            raise
+
+    def _open(self, resume: bool) -> None:
         has_run = (self.run_dir / "last.json").is_file() or (self.run_dir / "config.json").is_file()
         if has_run and not resume:
             raise FileExistsError(
@@ -424,6 +492,11 @@ class Trainer:
             set_pointer(self.run_dir, "best", path, step=self.step, **{"val/pos_acc_1cm": score})
         return path
 
+    def release(self) -> None:
+        """Give up the run folder's lock (``train`` does, once ``fit`` returns); a process that ends releases it."""
+        if self._lock is not None:
+            self._lock.release()
+
     def fit(self) -> Path:
         """Train from the current step to ``cfg.steps``, validating and saving at their intervals; returns the
         run folder."""
@@ -510,5 +583,10 @@ class _Log:
 
 
 def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
-    """Train (or resume) the run ``cfg.out``; returns the run folder."""
-    return Trainer(cfg, resume=resume).fit()
+    """Train (or resume) the run ``cfg.out``; returns the run folder. A run folder another process is training is
+    refused (``RunLockedError``)."""
+    trainer = Trainer(cfg, resume=resume)
+    try:
+        return trainer.fit()
+    finally:
+        trainer.release()
