@@ -669,18 +669,22 @@ def run_experiment(
     combined = Results(tasks=list(tasks))
     where_to = _eval_options(workers, progress, backend, ray_address)
     spent = timings.add()
+
+    def add(rec: Any, meta: dict[str, Any]) -> None:
+        combined.add(
+            rec.method,
+            rec.composition,
+            rec.task,
+            rec.role_config,
+            episodes=list(rec.episodes or []),
+            train_seed=rec.train_seed,
+            meta=meta,
+        )
+
     for label, key, comp, seed, run_dir, _, eval_dir, eval_tasks in plans:
         if key in reused:
             for rec in reused[key]:
-                combined.add(
-                    rec.method,
-                    rec.composition,
-                    rec.task,
-                    rec.role_config,
-                    episodes=list(rec.episodes or []),
-                    train_seed=rec.train_seed,
-                    meta=dict(rec.meta),
-                )
+                add(rec, dict(rec.meta))  # as it was made, its provenance included
             continue
         resolve_checkpoint(run_dir)
         where = "per family" if eval_tasks == tasks else f"of {', '.join(eval_tasks)}"
@@ -690,15 +694,7 @@ def run_experiment(
         )
         res = timed(f"eval/{key}", lambda ecfg=ecfg: evaluate(ecfg))
         for rec in res.records:
-            combined.add(
-                rec.method,
-                rec.composition,
-                rec.task,
-                rec.role_config,
-                episodes=list(rec.episodes or []),
-                train_seed=rec.train_seed,
-                meta={**rec.meta, "bench": _bench_meta(name, run_dir, provenance[key], spent)},
-            )
+            add(rec, {**rec.meta, "bench": _bench_meta(name, run_dir, provenance[key], spent)})
     tables = folder / "parts" / selection.name.partition(":")[2] if selection else folder
     tables.mkdir(parents=True, exist_ok=True)
     combined.save(tables / "results.json", overwrite=True)  # rebuilt from the evaluation records
