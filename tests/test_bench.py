@@ -323,7 +323,7 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     shutil.rmtree(there)
     whole = run_experiment(exp, here, workers=1, progress=True, reuse=[committed])
     out = capsys.readouterr().out
-    assert "3DFA + BiRoAD at 2_1: reused (run 3dfa-biroad-2_1" in out
+    assert "3DFA + BiRoAD at 2_1: reused (run 3dfa-biroad-2_1, trained" in out
     assert out.count("-- train") == 1 and "-- train 3DFA at 2_1" in out
     assert not (here / "tiny" / "runs" / "3dfa-biroad-2_1").exists()
     assert whole.methods() == ["3DFA", "3DFA + BiRoAD"]

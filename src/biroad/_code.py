@@ -1,4 +1,7 @@
-"""Which code this is: the package's version and, in a git checkout, its commit (runs and results record it)."""
+"""Which code this is: the package's version and, in a git checkout, its commit (runs and results record it).
+
+The commit is read when this module is first imported, so a long-running process (a training) records the code it
+imported, not a later state of the checkout."""
 
 from __future__ import annotations
 
@@ -31,3 +34,6 @@ def code_version() -> dict[str, str | None]:
     from biroad import __version__
 
     return {"biroad_version": __version__, "commit": code_commit()}
+
+
+code_commit()  # at import: the code this process runs

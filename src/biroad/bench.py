@@ -653,8 +653,10 @@ def run_experiment(
             recs = _reusable(found, label, comp, seed, key, provenance[key], eval_tasks, n_eval)
             if recs is not None:
                 made = recs[0].meta["bench"]
-                code = made.get("trained_commit") or made.get("commit")
-                say(f"-- {label} at {comp}{_seed_note(seed, seeds)}: reused (run {key}, code {code})")
+                trained = made.get("trained_commit")
+                code = f"trained by {trained}" if trained else "trained before runs recorded their code"
+                code += f", evaluated by {made.get('commit')}"
+                say(f"-- {label} at {comp}{_seed_note(seed, seeds)}: reused (run {key}, {code})")
                 reused[key] = recs
                 continue
         if _done_steps(run_dir) < total:

@@ -242,6 +242,7 @@ class _RunLock:
             import fcntl
         except ImportError:
             return
+        self.created = not run_dir.exists()  # a run that then fails to start leaves no folder behind
         run_dir.mkdir(parents=True, exist_ok=True)
         path = run_dir / LOCK_FILE
         f = open(path, "a+")  # noqa: SIM115 (held open for the training's duration)
@@ -261,12 +262,18 @@ class _RunLock:
         f.truncate()
         f.write(f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
         f.flush()
-        self.file = f
+        self.file, self.path = f, path
 
-    def release(self) -> None:
-        if self.file is not None:
-            self.file.close()  # closing the file releases the lock
-            self.file = None
+    def release(self, *, started: bool = True) -> None:
+        """Give the lock up; a run that did not start (``started=False``) in a folder this lock made takes the
+        folder away again, where it holds nothing else."""
+        if self.file is None:
+            return
+        if not started and self.created and [p.name for p in self.path.parent.iterdir()] == [LOCK_FILE]:
+            self.path.unlink()
+            self.path.parent.rmdir()
+        self.file.close()  # closing the file releases the lock
+        self.file = None
 
 
 def check_unlocked(run_dir: str | os.PathLike[str]) -> None:
@@ -291,7 +298,8 @@ class Trainer:
         try:
             self._open(resume)
         except BaseException:
-            self.release()
+            if self._lock is not None:
+                self._lock.release(started=False)
             raise
 
     def _open(self, resume: bool) -> None:
