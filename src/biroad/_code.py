@@ -13,8 +13,10 @@ from pathlib import Path
 @functools.cache
 def code_commit() -> str | None:
     """The git commit of this package's source, ``+dirty`` with uncommitted changes under it; None outside a
-    checkout (an installed wheel) or without git."""
+    checkout of this project (an installed wheel, even inside someone else's repository) or without git."""
     here = Path(__file__).resolve().parent
+    if here.parent.name != "src" or not (here.parent.parent / "pyproject.toml").is_file():
+        return None  # not the project's src/biroad: a git repository around it would be another project's
 
     def git(*args: str) -> str:
         return subprocess.run(
