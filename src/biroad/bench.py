@@ -273,7 +273,7 @@ def _check_same_run(run_dir: Path, cfg: Any) -> None:
     if not path.is_file():
         return
     saved = json.loads(path.read_text()).get("train", {})
-    want = json.loads(json.dumps(dataclasses.asdict(cfg.resolved()), default=list))
+    want = _settings_json(cfg)
     from biroad.train import SPEED_FIELDS
 
     skip = {"out", *SPEED_FIELDS}  # how a run is computed, not what it learns
@@ -287,6 +287,11 @@ def _check_same_run(run_dir: Path, cfg: Any) -> None:
         )
 
 
+def _settings_json(cfg: Any) -> dict[str, Any]:
+    """A training config's resolved settings as JSON (what a run folder's config.json holds under ``train``)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg.resolved()), default=list))
+
+
 def _run_identity(cfg: Any) -> dict[str, Any]:
     """What a training run learns from, as JSON: its resolved training settings less where it is written and how it
     is computed (``SPEED_FIELDS``), and its policy's config at the preset (the preset's values, not only its name).
@@ -295,7 +300,7 @@ def _run_identity(cfg: Any) -> dict[str, Any]:
     from biroad.policies.base import config_to_dict
     from biroad.train import SPEED_FIELDS
 
-    train = json.loads(json.dumps(dataclasses.asdict(cfg.resolved()), default=list))
+    train = _settings_json(cfg)
     for k in ("out", "data", "val", *SPEED_FIELDS):
         train.pop(k, None)
     policy = config_to_dict(get_policy(cfg.policy).make_config(cfg.preset, **cfg.policy_overrides))
@@ -318,13 +323,14 @@ def _bench_meta(experiment: str, run_dir: Path, prov: dict[str, Any], spent: dic
 
     seconds = spent.get(f"train/{run_dir.name}")
     trained = json.loads((run_dir / "config.json").read_text()).get("code") or {}
+    code = code_version()
     return {
         "experiment": experiment.partition(":")[0],
         "run": run_dir.name,
         **prov,
         "trained_commit": trained.get("commit"),
-        "commit": code_version()["commit"],
-        "biroad_version": code_version()["biroad_version"],
+        "commit": code["commit"],
+        "biroad_version": code["biroad_version"],
         "train_seconds": round(seconds, 1) if seconds is not None else None,
     }
 
@@ -695,8 +701,9 @@ def run_experiment(
             str(run_dir), str(eval_dir), eval_tasks, n_eval, method=label, composition=comp, train_seed=seed, **where_to
         )
         res = timed(f"eval/{key}", lambda ecfg=ecfg: evaluate(ecfg))
+        made = _bench_meta(name, run_dir, provenance[key], spent)  # once a run: its config.json read once
         for rec in res.records:
-            add(rec, {**rec.meta, "bench": _bench_meta(name, run_dir, provenance[key], spent)})
+            add(rec, {**rec.meta, "bench": made})
     tables = folder / "parts" / selection.name.partition(":")[2] if selection else folder
     tables.mkdir(parents=True, exist_ok=True)
     combined.save(tables / "results.json", overwrite=True)  # rebuilt from the evaluation records
