@@ -49,6 +49,61 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _claims(args: argparse.Namespace) -> int:
+    import shlex
+    from pathlib import Path
+
+    from biroad._io import atomic_write_text
+    from biroad.eval.claims import claims_page, evaluate_claims, provenance, relative_link
+    from biroad.eval.results import Results
+
+    files = {
+        "main-flow": args.main_flow,
+        "main-pi0": args.main_pi0,
+        "ablations": args.ablations,
+        "data-baselines": args.data_baselines,
+    }
+    given = {k: v for k, v in files.items() if v is not None}
+    if not given and not args.branches:
+        raise ValueError(
+            "give at least one results file: --main-flow, --main-pi0, --ablations, --data-baselines (each a "
+            "`biroad bench` experiment's results.json) or --branches (`biroad analyze branches --out` files)"
+        )
+    loaded = {k: Results.load(v) for k, v in given.items()}
+    verdicts = evaluate_claims(
+        main_flow=loaded.get("main-flow"),
+        main_pi0=loaded.get("main-pi0"),
+        ablations=loaded.get("ablations"),
+        data_baselines=loaded.get("data-baselines"),
+        branches=args.branches,
+    )
+    links = {k: [relative_link(v, args.out)] for k, v in given.items()}
+    if args.branches:
+        links["branches"] = [relative_link(b, args.out) for b in args.branches]
+    words = ["biroad", "claims"]
+    for k, v in given.items():
+        words += [f"--{k}", v]
+    if args.branches:
+        words += ["--branches", *args.branches]
+    if args.out is not None:
+        words += ["--out", args.out]
+    sources = {k: provenance(r) for k, r in loaded.items()}
+    if args.branches:
+        sources["branches"] = f"{len(args.branches)} file(s)"
+    page = claims_page(verdicts, links=links, command=shlex.join(words), sources=sources)
+    if args.out is None:
+        print(page, end="")
+        return 0
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise FileExistsError(f"{out} exists; give --overwrite to replace it, or another --out")
+    atomic_write_text(out, page)
+    for v in verdicts:
+        print(f"{v.number}. {v.claim}: {v.verdict}")
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
 def _sim_demo(args: argparse.Namespace) -> int:
     from biroad.sim.video import record_expert_video
 
@@ -424,6 +479,18 @@ def _report_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _claims_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--main-flow", default=None, metavar="RESULTS", help="`biroad bench main-flow`'s results.json")
+    p.add_argument("--main-pi0", default=None, metavar="RESULTS", help="`biroad bench main-pi0`'s results.json")
+    p.add_argument("--ablations", default=None, metavar="RESULTS", help="`biroad bench ablations`'s results.json")
+    p.add_argument(
+        "--data-baselines", default=None, metavar="RESULTS", help="`biroad bench data-baselines`'s results.json"
+    )
+    p.add_argument("--branches", nargs="+", default=None, metavar="JSON", help="`biroad analyze branches --out` files")
+    p.add_argument("--out", default=None, help="write the page here (links relative to it) instead of stdout")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+
+
 def _sim_demo_args(p: argparse.ArgumentParser) -> None:
     from biroad.constants import CAMERAS, ROLE_CONFIGS
     from biroad.sim.video import record_expert_video
@@ -785,6 +852,13 @@ COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None], C
         "other's part (e.g. plays the base roles in a reversed episode after base-heavy training).",
         lambda p: _diagnostic_args(p, episodes=10, max_steps=False),
         _roles,
+    ),
+    "claims": (
+        "the paper's six claims, each confirmed, not confirmed or inconclusive from results files",
+        "Decide each of the paper's claims from paired intervals of the results files given (biroad.eval.claims): "
+        "a claim whose files are not given is 'not measured'.",
+        _claims_args,
+        _claims,
     ),
     "bench": (
         "run a named, resumable experiment and print the paper's tables",

@@ -9,6 +9,7 @@ order) cancels in the difference. A difference whose interval excludes 0 is one 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,45 +46,61 @@ def _outcomes(results: Results, method: str, composition: str) -> dict[tuple[str
     return out
 
 
-def paired_difference(
+Term = tuple[float, str, str]  # (weight, method, composition)
+
+
+@dataclass(frozen=True)
+class Contrast:
+    """``Σ weight · metric(method, composition)`` over ``terms`` for each metric (percentage points), with paired
+    bootstrap intervals: B − A is ``((1, B, c), (-1, A, c))``; a difference of differences has four terms."""
+
+    terms: tuple[Term, ...]
+    value: dict[str, float]
+    ci: dict[str, Interval]
+    n_seeds: int
+    n_episodes: int  # paired episodes per term and training seed, all tasks and configurations
+
+
+def contrast(
     results: Results,
-    a: str,
-    b: str,
-    composition: str,
+    terms: Sequence[Term],
     *,
     confidence: float = 0.95,
     n_bootstrap: int = 2000,
     seed: int = 0,
-) -> PairedDifference:
-    """``b`` − ``a`` with a paired bootstrap interval (module docstring)."""
-    oa, ob = _outcomes(results, a, composition), _outcomes(results, b, composition)
-    seeds = sorted({s for _, _, s in oa} & {s for _, _, s in ob})
-    tasks = [
-        t for t in results.tasks() if all((t, c, s) in oa and (t, c, s) in ob for c in ROLE_CONFIGS for s in seeds)
-    ]
+) -> Contrast:
+    """A weighted sum of several methods' metrics (each under its composition) with a paired bootstrap interval.
+
+    Every term is paired with every other on the training seeds all of them have and, per task and configuration,
+    the evaluation episodes all of them have; the tasks are those every term has in both configurations. The
+    bootstrap draws the same seeds and episodes for every term (module docstring)."""
+    terms = tuple((float(w), m, c) for w, m, c in terms)
+    if not terms:
+        raise ValueError("a contrast needs at least one (weight, method, composition) term")
+    outcomes = [_outcomes(results, m, c) for _, m, c in terms]
+    seeds = sorted(set.intersection(*({s for _, _, s in o} for o in outcomes)))
+    tasks = [t for t in results.tasks() if all((t, c, s) in o for o in outcomes for c in ROLE_CONFIGS for s in seeds)]
+    names = " and ".join(sorted({f"{m!r} at {c!r}" for _, m, c in terms}))
     if not seeds or not tasks:
-        raise ValueError(f"{a!r} and {b!r} share no task evaluated in both configurations at {composition!r}")
-    # per (task, configuration): outcomes (S, E) of each method on the episodes both have for every seed
+        raise ValueError(f"{names} share no task evaluated in both configurations for a common training seed")
+    # per (task, configuration): outcomes (S, E) of each term on the episodes all of them have for every seed
     cells = []
     for t in tasks:
         for c in ROLE_CONFIGS:
-            common = sorted(set.intersection(*(set(oa[(t, c, s)]) & set(ob[(t, c, s)]) for s in seeds)))
+            common = sorted(set.intersection(*(set(o[(t, c, s)]) for o in outcomes for s in seeds)))
             if not common:
-                raise ValueError(f"{a!r} and {b!r} share no episode of {t}/{c} at {composition!r}")
+                raise ValueError(f"{names} share no evaluation episode of {t}/{c}")
             cells.append(
-                (
-                    np.array([[oa[(t, c, s)][e] for e in common] for s in seeds], dtype=np.float64),
-                    np.array([[ob[(t, c, s)][e] for e in common] for s in seeds], dtype=np.float64),
-                )
+                [np.array([[o[(t, c, s)][e] for e in common] for s in seeds], dtype=np.float64) for o in outcomes]
             )
 
     def metrics(rates: np.ndarray) -> dict[str, np.ndarray]:
-        """``rates`` (..., T, 2) in percent -> each metric (...,), averaged over tasks."""
+        """``rates`` (R, S, T, 2) in percent -> each metric (R,): per seed averaged over tasks, then over seeds."""
         per_task = task_pair_metrics(rates[..., 0], rates[..., 1])
-        return {k: v.mean(axis=-1) for k, v in per_task.items()}
+        return {k: v.mean(axis=-1).mean(axis=-1) for k, v in per_task.items()}
 
     def rates(which: int, seed_idx: np.ndarray | None, ep_idx: list[np.ndarray] | None) -> np.ndarray:
-        """Success rates (R, S, T, 2) (R = 1 without resampling), averaged later over seeds."""
+        """Success rates (R, S, T, 2) of term ``which`` (R = 1 without resampling)."""
         out = []
         for i, cell in enumerate(cells):
             o = cell[which]  # (S, E)
@@ -95,19 +112,41 @@ def paired_difference(
             out.append(100.0 * o.mean(axis=-1))  # (R, S)
         return np.stack(out, axis=-1).reshape(*out[0].shape, len(tasks), 2)
 
-    ma = {k: v.mean(axis=-1)[0] for k, v in metrics(rates(0, None, None)).items()}
-    mb = {k: v.mean(axis=-1)[0] for k, v in metrics(rates(1, None, None)).items()}
-    diff = {k: float(mb[k] - ma[k]) for k in METRIC_NAMES}
+    def combined(seed_idx: np.ndarray | None, ep_idx: list[np.ndarray] | None) -> dict[str, np.ndarray]:
+        per_term = [metrics(rates(i, seed_idx, ep_idx)) for i in range(len(terms))]
+        return {k: sum(w * m[k] for (w, _, _), m in zip(terms, per_term, strict=True)) for k in METRIC_NAMES}
+
+    value = {k: float(v[0]) for k, v in combined(None, None).items()}
     rng = np.random.default_rng(seed)
     s = len(seeds)
     seed_idx = rng.integers(0, s, size=(n_bootstrap, s))
     ep_idx = [rng.integers(0, cell[0].shape[1], size=(n_bootstrap, cell[0].shape[1])) for cell in cells]
-    ba = {k: v.mean(axis=-1) for k, v in metrics(rates(0, seed_idx, ep_idx)).items()}
-    bb = {k: v.mean(axis=-1) for k, v in metrics(rates(1, seed_idx, ep_idx)).items()}
+    boot = combined(seed_idx, ep_idx)
     lo_q, hi_q = 50.0 * (1 - confidence), 50.0 * (1 + confidence)
-    ci = {k: Interval(*(float(x) for x in np.percentile(bb[k] - ba[k], [lo_q, hi_q]))) for k in METRIC_NAMES}
+    ci = {k: Interval(*(float(x) for x in np.percentile(boot[k], [lo_q, hi_q]))) for k in METRIC_NAMES}
     n_episodes = sum(cell[0].shape[1] for cell in cells)
-    return PairedDifference(a, b, composition, diff, ci, n_seeds=s, n_episodes=n_episodes)
+    return Contrast(terms, value, ci, n_seeds=s, n_episodes=n_episodes)
+
+
+def paired_difference(
+    results: Results,
+    a: str,
+    b: str,
+    composition: str,
+    *,
+    confidence: float = 0.95,
+    n_bootstrap: int = 2000,
+    seed: int = 0,
+) -> PairedDifference:
+    """``b`` − ``a`` with a paired bootstrap interval (module docstring)."""
+    d = contrast(
+        results,
+        ((1.0, b, composition), (-1.0, a, composition)),
+        confidence=confidence,
+        n_bootstrap=n_bootstrap,
+        seed=seed,
+    )
+    return PairedDifference(a, b, composition, d.value, d.ci, n_seeds=d.n_seeds, n_episodes=d.n_episodes)
 
 
 def paired_table(diffs: list[PairedDifference]) -> str:
