@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from biroad.eval.branches import _probe_accuracy, analyze_branches, branch_tables
+from biroad.eval.branches import BranchAnalysis, _probe_accuracy, analyze_branches, branch_tables
 
 
 def test_a_role_written_into_the_antisymmetric_feature_is_read_and_the_symmetric_one_is_at_chance():
@@ -49,8 +49,13 @@ def test_analyze_branches_of_a_trained_run(tiny_biroad_run, tiny_store, tmp_path
     for cfg in a.alpha.values():
         assert cfg["alpha_s"] >= 0 and cfg["alpha_a"] >= 0 and np.isfinite(list(cfg.values())).all()
     assert a.probes["handover"]["symmetric"] == 0.5 and 0.0 <= a.probes["handover"]["antisymmetric"] <= 1.0
+    assert 0.0 <= a.probes["handover"]["difference"] <= 1.0 and set(a.probe_mean) == set(a.probes["handover"])
     table = branch_tables([a])
     assert "| Base-role |" in table and "Antisymmetric features, task average" in table
+    assert "Control: input difference" in table
+    old = BranchAnalysis(**{**a.to_json(), "probes": {"handover": {"symmetric": 0.5, "antisymmetric": 0.9}}})
+    old.probe_mean = {"symmetric": 0.5, "antisymmetric": 0.9}  # written before the control probe existed
+    assert "90.0% / 50.0% / –" in branch_tables([old])
     assert (
         main(["analyze", "branches", str(tiny_biroad_run), "--data", str(val), "--out", str(tmp_path / "b.json")]) == 0
     )

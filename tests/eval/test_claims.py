@@ -127,6 +127,11 @@ def test_the_branch_claim_tests_the_antisymmetric_probe_against_chance(tmp_path)
     assert claim6.verdict == "confirmed" and "by construction" in claim6.note
     assert claim6.findings[0].value == pytest.approx(46.0)
     assert evaluate_claims(branches=[_branch([0.4, 0.6, 0.5, 0.45])])[5].verdict == "inconclusive"
+    with_control = _branch([0.95, 0.99, 0.9, 1.0])
+    for v in with_control["probes"].values():
+        v["difference"] = 0.9
+    assert "input difference (f_L − f_R)/2" in evaluate_claims(branches=[with_control])[5].note
+    assert "90.0%" in evaluate_claims(branches=[with_control])[5].note
     (tmp_path / "bad.json").write_text(json.dumps({"rows": 3}))
     with pytest.raises(ValueError, match="not a branch analysis"):
         evaluate_claims(branches=[tmp_path / "bad.json"])

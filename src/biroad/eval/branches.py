@@ -12,7 +12,9 @@ calls (denoising steps, stages, tokens). Then:
   half of the family's episodes of each configuration and scored on the other half, then the other way round (the
   rows of an episode stay together). The symmetric update is the same for both arms while their roles differ, so
   its probe is at chance (50%) by construction; the antisymmetric probe shows whether the role is linearly
-  readable.
+  readable. A control probe reads the same from the module's *input* difference ``d = (f_L - f_R) / 2`` (``+d``
+  for the left arm, ``-d`` for the right), the feature the antisymmetric branch is computed from: where it reads
+  the role as well, the branch passes on a role the backbone's features already carry rather than adding one.
 """
 
 from __future__ import annotations
@@ -25,6 +27,10 @@ from typing import Any
 import numpy as np
 
 from biroad.roles import ROLE_CONFIGS
+
+# The probes of each family: the two branches' projected updates and the control on the module's input difference
+PROBES = ("symmetric", "antisymmetric", "difference")
+_ORDER = ("antisymmetric", "symmetric", "difference")  # the per-family cells' order
 
 
 @dataclass
@@ -39,7 +45,7 @@ class BranchAnalysis:
     modules: list[str]
     alpha: dict[str, dict[str, float]]  # role configuration -> {"alpha_s", "alpha_a"}, mean over modules
     alpha_per_module: dict[str, dict[str, dict[str, float]]]
-    probes: dict[str, dict[str, float]]  # task -> {"symmetric", "antisymmetric"}: held-out accuracy (0..1)
+    probes: dict[str, dict[str, float]]  # task -> {"symmetric", "antisymmetric", "difference"}: accuracy (0..1)
     probe_mean: dict[str, float] = field(default_factory=dict)  # task-averaged
 
     def to_json(self) -> dict[str, Any]:
@@ -133,6 +139,8 @@ def analyze_branches(
             b = x.shape[0]
             f_norm = x.detach().float().norm(dim=-1).reshape(b, -1).mean(1)
             s, a = br["sym_update"].detach().float(), br["anti_update"].detach().float()
+            xf = x.detach().float()
+            d = (xf.select(-2, 0) - xf.select(-2, 1)) / 2  # the input difference the antisymmetric branch reads
             entry = current.setdefault(name, {"n": 0})
             parts = {
                 "f": f_norm,
@@ -140,6 +148,7 @@ def analyze_branches(
                 "a_norm": a.norm(dim=-1).reshape(b, -1).mean(1),
                 "s": s.reshape(b, -1, s.shape[-1]).mean(1),
                 "a": a.reshape(b, -1, a.shape[-1]).mean(1),
+                "d": d.reshape(b, -1, d.shape[-1]).mean(1),
             }
             for k, v in parts.items():
                 entry[k] = entry.get(k, 0) + v
@@ -157,7 +166,7 @@ def analyze_branches(
                 policy.reset()
                 policy.predict(batch, generator=gen)
                 for name, entry in current.items():
-                    for k in ("f", "s_norm", "a_norm", "s", "a"):
+                    for k in ("f", "s_norm", "a_norm", "s", "a", "d"):
                         acc[name][k].append((entry[k] / entry["n"]).numpy())
                 for k in ("task_id", "role_config", "episode"):
                     meta[k].append(batch[k].numpy())
@@ -186,18 +195,23 @@ def analyze_branches(
         sel = cols["task_id"] == t
         if not sel.any():
             continue
-        sym, anti = [], []
+        sym, anti, diff = [], [], []
         for f in feats.values():
-            s, a = f["s"][sel], f["a"][sel]
+            s, a, d = f["s"][sel], f["a"][sel], f["d"][sel]
             try:
                 sym.append(_probe_accuracy(np.stack([s, s], axis=1), roles[sel], cols["episode"][sel]))
                 anti.append(_probe_accuracy(np.stack([a, -a], axis=1), roles[sel], cols["episode"][sel]))
+                diff.append(_probe_accuracy(np.stack([d, -d], axis=1), roles[sel], cols["episode"][sel]))
             except ValueError as err:
                 raise ValueError(
                     f"{task} in {st.path}: {err}; give a held-out store with at least 2 + 2 episodes per family "
                     "(biroad collect --val-episodes 2 or more), or leave the family out (--tasks)"
                 ) from err
-        probes[task] = {"symmetric": float(np.mean(sym)), "antisymmetric": float(np.mean(anti))}
+        probes[task] = {
+            "symmetric": float(np.mean(sym)),
+            "antisymmetric": float(np.mean(anti)),
+            "difference": float(np.mean(diff)),
+        }
     info = _run_info(str(checkpoint))
     return BranchAnalysis(
         checkpoint=info["checkpoint"],
@@ -209,7 +223,7 @@ def analyze_branches(
         alpha=alpha,
         alpha_per_module=per_module,
         probes=probes,
-        probe_mean={k: float(np.mean([p[k] for p in probes.values()])) for k in ("symmetric", "antisymmetric")},
+        probe_mean={k: float(np.mean([p[k] for p in probes.values()])) for k in PROBES},
     )
 
 
@@ -224,18 +238,22 @@ def branch_tables(analyses: list[BranchAnalysis]) -> str:
         lines.append(f"| {label} | {cells} |")
     lines += ["", "| Probe (role of each arm, held-out episodes) | " + " | ".join(names) + " |"]
     lines.append("|---|" + "---|" * len(analyses))
-    for kind in ("antisymmetric", "symmetric"):
-        lines.append(f"| {kind.capitalize()} features, task average | " + " | ".join(
-            f"{100 * a.probe_mean[kind]:.1f}%" for a in analyses) + " |")  # fmt: skip
+    for kind, label in (
+        ("antisymmetric", "Antisymmetric features"),
+        ("symmetric", "Symmetric features"),
+        ("difference", "Control: input difference (f_L − f_R)/2"),
+    ):
+        lines.append(f"| {label}, task average | " + " | ".join(
+            f"{100 * a.probe_mean[kind]:.1f}%" if kind in a.probe_mean else "–" for a in analyses) + " |")  # fmt: skip
     tasks = list(dict.fromkeys(t for a in analyses for t in a.probes))
     for task in tasks:
         cells = " | ".join(
-            f"{100 * a.probes[task]['antisymmetric']:.1f}% / {100 * a.probes[task]['symmetric']:.1f}%"
+            " / ".join(f"{100 * a.probes[task][k]:.1f}%" if k in a.probes[task] else "–" for k in _ORDER)
             if task in a.probes
             else "–"
             for a in analyses
         )
-        lines.append(f"| {task} (anti / sym) | {cells} |")
+        lines.append(f"| {task} (anti / sym / input diff.) | {cells} |")
     return "\n".join(lines)
 
 

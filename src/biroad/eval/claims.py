@@ -274,6 +274,17 @@ def _claim_branches(analyses: list[dict[str, Any]]) -> ClaimVerdict:
         "from that update; on its own it does not show the branch learned it (the left − right difference of an "
         "untrained model's features may carry it too)."
     )
+    control = [
+        f"{a.get('method', '?')} at {composition_label(str(a.get('composition', '?')))} "
+        f"{100 * float(np.mean([v['difference'] for v in a['probes'].values()])):.1f}%"
+        for a in analyses
+        if all("difference" in v for v in a["probes"].values())
+    ]
+    if control:
+        note += (
+            " The control probe on each module's input difference (f_L − f_R)/2, the feature the antisymmetric "
+            f"branch is computed from, task-averaged: {'; '.join(control)}."
+        )
     return ClaimVerdict(6, CLAIMS[6], [_probe_finding(a) for a in analyses], [], note)
 
 
