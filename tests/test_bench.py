@@ -55,6 +55,8 @@ def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys, monkeypatch)
     on_disk = Results.load(folder / "results.json")
     assert len(on_disk) == 4 and all(r.episodes for r in on_disk.records)
     assert (folder / "report" / "summary.md").is_file() and (folder / "report" / "per_task.png").is_file()
+    assert "| 3DFA + BiRoAD − 3DFA | 2:1 |" in out  # each "X + ..." paired against X on the same episodes
+    assert "| 3DFA + BiRoAD − 3DFA | 2:1 |" in (folder / "report" / "paired.md").read_text()
     timings = json.loads((folder / "timings.json").read_text())
     assert {"collect", "train/3dfa-2_1", "eval/3dfa-biroad-2_1"} <= set(timings)
     train_pool = open_dataset(folder / "data" / "train.zarr").settings

@@ -564,7 +564,9 @@ def run_experiment(
     says which run it is, the pool's digest (``store_digest``), the run's settings and the code's commit; a run is
     taken from them, neither trained nor evaluated here, only where the pool's digest, the settings and the
     held-out episodes agree (else a ValueError says what differs). A run trained under ``root`` comes first."""
+    from biroad._io import atomic_write_text
     from biroad.data import CollectConfig, StoreError, collect, store_digest, store_path
+    from biroad.eval.paired import paired_against_bases, paired_table
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
     from biroad.policies.checkpoint import resolve_checkpoint
@@ -711,6 +713,10 @@ def run_experiment(
     say("")
     say(summary_table(combined))
     say(per_task_table(combined))
+    diffs = paired_against_bases(combined)
+    if diffs:  # each "X + ..." against X on the same episodes
+        say(paired_table(diffs))
+        atomic_write_text(tables / "report" / "paired.md", paired_table(diffs) + "\n")
     total = save_timings()
     stages = ", ".join(f"{k} {v / 60:.1f}" for k, v in total.items() if k != "wall")
     say(f"wall time so far: {total['wall'] / 60:.1f} min ({stages})")

@@ -47,3 +47,23 @@ def test_what_cannot_be_paired_is_refused():
         paired_difference(res, "A", "C", "95_5")
     with pytest.raises(ValueError, match="no records"):
         paired_difference(res, "A", "B", "50_50")
+
+
+def test_each_method_is_paired_with_the_base_its_label_names():
+    from biroad.eval.paired import base_pairs, paired_against_bases
+
+    methods = ["DP3", "3DFA", "3DFA + BiRoAD", "3DFA + BiRoAD (late)", "π0 (x)", "π0 (x) + BiRoAD", "ACT + y"]
+    assert base_pairs(methods) == [
+        ("3DFA", "3DFA + BiRoAD"),
+        ("3DFA", "3DFA + BiRoAD (late)"),
+        ("π0 (x)", "π0 (x) + BiRoAD"),
+    ]
+    res = _results(5)
+    for rec in _results(0).records:
+        if rec.method == "A":
+            res.add(
+                "A + B", rec.composition, rec.task, rec.role_config, train_seed=rec.train_seed, episodes=rec.episodes
+            )
+    diffs = paired_against_bases(res)
+    assert [(d.a, d.b, d.composition) for d in diffs] == [("A", "A + B", "95_5")]
+    assert all(v == 0 for v in diffs[0].diff.values())  # "A + B" played A's episodes exactly

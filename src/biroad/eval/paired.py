@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -147,6 +148,24 @@ def paired_difference(
         seed=seed,
     )
     return PairedDifference(a, b, composition, d.value, d.ci, n_seeds=d.n_seeds, n_episodes=d.n_episodes)
+
+
+def base_pairs(methods: Sequence[str]) -> list[tuple[str, str]]:
+    """``(base, method)`` for every method labelled ``"<base> + <what it adds>"`` whose base is among ``methods``
+    (``"3DFA + BiRoAD (late)"`` against ``"3DFA"``): the comparisons an experiment's tables are read for."""
+    have = set(methods)
+    return [(m.split(" + ")[0], m) for m in methods if " + " in m and m.split(" + ")[0] in have]
+
+
+def paired_against_bases(results: Results, **kwargs: Any) -> list[PairedDifference]:
+    """``paired_difference`` of every ``base_pairs`` pair of ``results``, under each composition both have, the
+    compositions in the results' order; records without per-episode outcomes are a ValueError."""
+    return [
+        paired_difference(results, a, b, c, **kwargs)
+        for a, b in base_pairs(results.methods())
+        for c in results.compositions()
+        if results.has(a, c) and results.has(b, c)
+    ]
 
 
 def paired_table(diffs: list[PairedDifference]) -> str:
