@@ -226,7 +226,10 @@ def test_main_shares_the_runs_of_their_home_and_trains_per_task_methods_per_fami
     assert {(r.method, r.task) for r in part.records} == {("PerAct2", "handover")}
     assert {p: p.stat().st_mtime_ns for p in peract2_ckpts.rglob("*") if p.is_file()} == kept
     assert (tmp_path / "tiny" / "data" / "train.zarr" / "zarr.json").stat().st_mtime_ns == pool_before
-    assert Results.load(tmp_path / "tiny-main" / "parts" / "peract2-2_1" / "results.json").tasks() == ["handover"]
+    assert Results.load(tmp_path / "tiny-main" / "parts" / "peract2-2_1-handover" / "results.json").tasks() == [
+        "handover"
+    ]  # a part of fewer families keeps its tables apart from the part of all of them
+    assert not (tmp_path / "tiny-main" / "parts" / "peract2-2_1").exists()
     # a home run trained with other settings is refused, not resumed
     other = Experiment(**{**TINY, "name": "tiny-other", "methods": (replace(FLOW, home="tiny"),), "pool": "tiny",
                           "tasks": two, "val_every": 1})  # fmt: skip

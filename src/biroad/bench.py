@@ -706,7 +706,11 @@ def run_experiment(
         made = _bench_meta(name, run_dir, provenance[key], spent)  # once a run: its config.json read once
         for rec in res.records:
             add(rec, {**rec.meta, "bench": made})
-    tables = folder / "parts" / selection.name.partition(":")[2] if selection else folder
+    # a part's tables (of some methods, compositions or families) beside the whole's, never over them
+    part = selection.name.partition(":")[2] if selection else ""
+    if set(tasks) != set(exp.tasks or list_tasks()):
+        part = f"{part or 'all'}-{'+'.join(tasks)}"
+    tables = folder / "parts" / part if part else folder
     tables.mkdir(parents=True, exist_ok=True)
     combined.save(tables / "results.json", overwrite=True)  # rebuilt from the evaluation records
     write_report(combined, tables / "report")
