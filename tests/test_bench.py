@@ -341,6 +341,22 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     part_only = {"workers": 1, "progress": False, "methods": ["3dfa-biroad"]}
     with pytest.raises(ValueError, match=r"other training settings \(schedule_steps: 2 there, 3 here; steps: 2 there"):
         run_experiment(replace(exp, steps=3), here, reuse=[committed], **part_only)
+    # a file written before a config field existed stands for the field's default (the old behaviour), no other
+    from biroad.policies.flow_actor import FlowActorConfig
+
+    older = json.loads(committed.read_text())
+    for rec in older["records"]:
+        del rec["meta"]["bench"]["policy_config"]["proprio_context"]
+    (tmp_path / "older.json").write_text(json.dumps(older))
+    again = run_experiment(exp, here, reuse=[tmp_path / "older.json"], **part_only)
+    assert {r.key for r in again.records} == {r.key for r in made.records}
+    width = prov["policy_config"]["embedding_dim"]
+    assert width != FlowActorConfig.embedding_dim  # the debug preset's, not the class default
+    for rec in older["records"]:
+        del rec["meta"]["bench"]["policy_config"]["embedding_dim"]
+    (tmp_path / "older2.json").write_text(json.dumps(older))
+    with pytest.raises(ValueError, match=rf"another policy config \(embedding_dim: None there, {width} here"):
+        run_experiment(exp, here, reuse=[tmp_path / "older2.json"], **part_only)
     raw = json.loads(committed.read_text())
     for rec in raw["records"]:
         rec["meta"]["bench"]["pool"]["train"] = "0" * 64

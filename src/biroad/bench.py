@@ -307,6 +307,27 @@ def _run_identity(cfg: Any) -> dict[str, Any]:
     return {"train": train, "policy_config": json.loads(json.dumps(policy, default=list))}
 
 
+_MISSING = object()
+
+
+def _added_field_defaults(policy: str) -> dict[str, dict[str, Any]]:
+    """The class defaults of the training settings and of ``policy``'s config, as JSON: what a field added to either
+    after a results file was written stands for in that file (a new option defaults to the old behaviour)."""
+    from biroad.policies import get_policy
+    from biroad.train import TrainConfig
+
+    def as_json(obj: Any) -> dict[str, Any]:
+        out = {}
+        for f in dataclasses.fields(obj):
+            if f.default is not dataclasses.MISSING:
+                out[f.name] = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                out[f.name] = f.default_factory()
+        return json.loads(json.dumps(out, default=list))
+
+    return {"train": as_json(TrainConfig), "policy_config": as_json(get_policy(policy).config)}
+
+
 # the fields of a run's provenance (a results record's ``meta["bench"]``) that must agree for ``--reuse``
 _REUSE_FIELDS = (
     ("pool", "another pool"),
@@ -378,12 +399,20 @@ def _reusable(
     if len(files) > 1:
         raise ValueError(f"--reuse: {where} is in {' and '.join(files)}; give one of them")
     recs = [r for r, _ in hits]
+    defaults = _added_field_defaults(want["train"]["policy"])
     for rec in recs:
         prov = rec.meta["bench"]
         for key, what in _REUSE_FIELDS:
-            if prov.get(key) != want[key]:
-                theirs, ours = prov.get(key) or {}, want[key]
-                keys = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+            theirs, ours = prov.get(key) or {}, want[key]
+            if key == "pool":
+                keys = [] if theirs == ours else sorted(set(theirs) | set(ours))
+            else:  # a field the file predates counts as its default: the code that made the file behaved so
+                keys = sorted(
+                    k
+                    for k in set(theirs) | set(ours)
+                    if theirs.get(k, defaults[key].get(k, _MISSING)) != ours.get(k, _MISSING)
+                )
+            if keys:
                 diff = "; ".join(f"{k}: {theirs.get(k)!r} there, {ours.get(k)!r} here" for k in keys[:6])
                 raise ValueError(
                     f"--reuse {files[0]}: {where} was made with {what} ({diff}); it cannot stand for this "

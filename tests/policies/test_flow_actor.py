@@ -151,6 +151,27 @@ def test_position_anchor_points_at_what_the_policy_sees():
     assert "anchor_keys" not in plain.encode(batch)
 
 
+def test_proprio_context_puts_the_proprio_tokens_beside_the_scene_with_the_same_weights():
+    torch.manual_seed(0)
+    plain = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS)).eval()
+    ctx = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS, proprio_context=True)).eval()
+    with torch.no_grad():  # weights away from their initial values (zero-initialised outputs hide the context)
+        for param in plain.parameters():
+            param.add_(0.05 * torch.randn_like(param))
+    ctx.load_state_dict(plain.state_dict())  # no parameter of its own: the same weights fit both
+    batch = synthetic_batch(plain)
+    n_scene = plain.encode(batch)["scene"].shape[1]
+    k_plain, k_ctx = plain.encode(batch)["scene_kv"][0][0], ctx.encode(batch)["scene_kv"][0][0]
+    assert k_ctx.shape[-2] == k_plain.shape[-2] + 2 * plain.config.nhist and k_plain.shape[-2] == n_scene
+    with torch.no_grad():
+        a = plain.predict(batch, generator=torch.Generator().manual_seed(1))
+        b = ctx.predict(batch, generator=torch.Generator().manual_seed(1))
+    assert not torch.allclose(a, b)  # the trajectory now attends to the proprioception tokens too
+    loss, _ = ctx.train().compute_loss(batch)
+    loss.backward()
+    assert torch.isfinite(loss)
+
+
 def test_bad_configs_and_inputs_are_refused():
     with pytest.raises(ValueError, match="biroad_placement"):
         make_policy("flow_actor", "debug", biroad="biroad", biroad_placement="everywhere")

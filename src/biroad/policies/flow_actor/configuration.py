@@ -52,6 +52,10 @@ class FlowActorConfig:
     # position by pointing (not in 3DFA): the position branch attends over the scene and proprio tokens, and
     # the clean position is the attention-weighted mean of their xyz plus a learned offset (see modeling)
     position_anchor: bool = False
+    # the trajectory tokens' scene cross-attention also sees the proprioception tokens (at their xyz), so each
+    # arm's slot can read its own arm's pose from a token near it (as 3DFA's gripper context); off: the
+    # proprioception reaches the trajectory only as one global condition (and as position anchors)
+    proprio_context: bool = False
 
     # flow matching
     flow_steps: int = 5  # Euler steps at inference (3DFA: 5)

@@ -260,9 +260,12 @@ class FlowActor(Policy):
             "lang": lang,
             "lang_pad": pad,
             "proprio_cond": cond,
-            # the head's keys and values of the scene, once per observation rather than per denoising step
-            "scene_kv": [layer.context(scene, scene_xyz) for layer in self.cross_layers],
         }
+        ctx, ctx_xyz = (scene, scene_xyz)
+        if self.config.proprio_context:  # the proprioception tokens beside the scene's, at their xyz
+            ctx, ctx_xyz = torch.cat([scene, tok], dim=1), torch.cat([scene_xyz, tok_xyz], dim=1)
+        # the head's keys and values of its context, once per observation rather than per denoising step
+        enc["scene_kv"] = [layer.context(ctx, ctx_xyz) for layer in self.cross_layers]
         if self.config.position_anchor:  # candidate anchors of the position: every scene and proprio token
             enc["anchor_keys"] = self.anchor_k(self.anchor_norm(torch.cat([scene, tok], dim=1)))  # (B, S, C)
             enc["anchor_xyz"] = self._norm(torch.cat([scene_xyz, tok_xyz], dim=1))  # (B, S, 3), normalised
