@@ -132,6 +132,14 @@ def test_the_branch_claim_tests_the_antisymmetric_probe_against_chance(tmp_path)
         v["difference"] = 0.9
     assert "input difference (f_L − f_R)/2" in evaluate_claims(branches=[with_control])[5].note
     assert "90.0%" in evaluate_claims(branches=[with_control])[5].note
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(_branch([0.9, 0.9, 0.9, 0.9])))
+    both = evaluate_claims(branches=[path, other])
+    page = claims_page(both, links={"branches": ["a/branches.json", "a/other.json"]})
+    rows = [
+        line for line in page.splitlines() if "antisymmetric probe accuracy − 50%" in line and "| supports |" in line
+    ]
+    assert len(rows) == 2 and "other.json" not in rows[0] and "other.json" in rows[1]  # each links its own file
     (tmp_path / "bad.json").write_text(json.dumps({"rows": 3}))
     with pytest.raises(ValueError, match="not a branch analysis"):
         evaluate_claims(branches=[tmp_path / "bad.json"])

@@ -108,6 +108,7 @@ class Finding:
     source: str  # a key of SOURCES
     n_seeds: int | None = None
     n_episodes: int | None = None  # paired episodes per term and seed (None: a probe)
+    item: int | None = None  # which of the source's files it comes from (the branch analyses), None: its one file
 
     @property
     def reads(self) -> str:
@@ -231,10 +232,11 @@ def _claim_pairs(
 
 
 def _load_branches(paths: Sequence[str | Path | Mapping[str, Any]] | None) -> list[dict[str, Any]]:
+    """Every analysis of the given files (or analyses), each with ``_item``: the index of the file it came from."""
     out: list[dict[str, Any]] = []
-    for p in paths or ():
+    for n, p in enumerate(paths or ()):
         if isinstance(p, Mapping):
-            out.append(dict(p))
+            out.append({**p, "_item": n})
             continue
         path = Path(p)
         if not path.is_file():
@@ -247,7 +249,7 @@ def _load_branches(paths: Sequence[str | Path | Mapping[str, Any]] | None) -> li
                     f"{path}, item {i}: not a branch analysis (expected the JSON `biroad analyze branches --out` "
                     "writes: objects with 'method', 'composition' and 'probes')"
                 )
-            out.append(dict(item))
+            out.append({**item, "_item": n})
     return out
 
 
@@ -260,7 +262,8 @@ def _probe_finding(analysis: Mapping[str, Any], *, n_bootstrap: int = 2000, seed
         f"{analysis.get('method', '?')} at {composition_label(str(analysis.get('composition', '?')))}: "
         f"antisymmetric probe accuracy − 50% ({len(acc)} families)"
     )
-    return Finding(label, float(acc.mean() - 50.0), Interval(float(lo), float(hi)), "branches")
+    interval = Interval(float(lo), float(hi))
+    return Finding(label, float(acc.mean() - 50.0), interval, "branches", item=analysis.get("_item"))
 
 
 def _claim_branches(analyses: list[dict[str, Any]]) -> ClaimVerdict:
@@ -368,8 +371,10 @@ def claims_page(
     source key, a line on its provenance (``provenance``)."""
     links = links or {}
 
-    def source_text(key: str) -> str:
-        files = links.get(key) or ()
+    def source_text(key: str, item: int | None = None) -> str:
+        files = list(links.get(key) or ())
+        if item is not None and item < len(files):
+            files = [files[item]]
         return ", ".join(f"[{Path(f).name}]({f})" for f in files) or f"`{key}`"
 
     lines = ["# The paper's claims, measured here", ""]
@@ -401,7 +406,8 @@ def claims_page(
             for f in v.findings:
                 seeds = "—" if f.n_seeds is None else str(f.n_seeds)
                 episodes = "—" if f.n_episodes is None else str(f.n_episodes)
-                lines.append(f"| {f.label} | {_fmt(f)} | {seeds} | {episodes} | {f.reads} | {source_text(f.source)} |")
+                where = source_text(f.source, f.item)
+                lines.append(f"| {f.label} | {_fmt(f)} | {seeds} | {episodes} | {f.reads} | {where} |")
         for m in v.missing:
             lines.append(f"- Not measured: {m}.")
         if v.note:
