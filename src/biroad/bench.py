@@ -399,19 +399,17 @@ def _reusable(
     if len(files) > 1:
         raise ValueError(f"--reuse: {where} is in {' and '.join(files)}; give one of them")
     recs = [r for r, _ in hits]
-    defaults = _added_field_defaults(want["train"]["policy"])
+    # a field the file predates counts as its default (the code that made the file behaved so); a pool has none
+    defaults = {**_added_field_defaults(want["train"]["policy"]), "pool": {}}
     for rec in recs:
         prov = rec.meta["bench"]
         for key, what in _REUSE_FIELDS:
             theirs, ours = prov.get(key) or {}, want[key]
-            if key == "pool":
-                keys = [] if theirs == ours else sorted(set(theirs) | set(ours))
-            else:  # a field the file predates counts as its default: the code that made the file behaved so
-                keys = sorted(
-                    k
-                    for k in set(theirs) | set(ours)
-                    if theirs.get(k, defaults[key].get(k, _MISSING)) != ours.get(k, _MISSING)
-                )
+            keys = sorted(
+                k
+                for k in set(theirs) | set(ours)
+                if theirs.get(k, defaults[key].get(k, _MISSING)) != ours.get(k, _MISSING)
+            )
             if keys:
                 diff = "; ".join(f"{k}: {theirs.get(k)!r} there, {ours.get(k)!r} here" for k in keys[:6])
                 raise ValueError(
@@ -748,8 +746,9 @@ def run_experiment(
     say(per_task_table(combined))
     diffs = paired_against_bases(combined)
     if diffs:  # each "X + ..." against X on the same episodes
-        say(paired_table(diffs))
-        atomic_write_text(tables / "report" / "paired.md", paired_table(diffs) + "\n")
+        paired = paired_table(diffs)
+        say(paired)
+        atomic_write_text(tables / "report" / "paired.md", paired + "\n")
     total = save_timings()
     stages = ", ".join(f"{k} {v / 60:.1f}" for k, v in total.items() if k != "wall")
     say(f"wall time so far: {total['wall'] / 60:.1f} min ({stages})")

@@ -28,9 +28,14 @@ import numpy as np
 
 from biroad.roles import ROLE_CONFIGS
 
-# The probes of each family: the two branches' projected updates and the control on the module's input difference
-PROBES = ("symmetric", "antisymmetric", "difference")
-_ORDER = ("antisymmetric", "symmetric", "difference")  # the per-family cells' order
+# The probes of each family, in the tables' order: the two branches' projected updates and the control on the
+# module's input difference
+_PROBE_LABELS = {
+    "antisymmetric": "Antisymmetric features",
+    "symmetric": "Symmetric features",
+    "difference": "Control: input difference (f_L − f_R)/2",
+}
+PROBES = tuple(_PROBE_LABELS)
 
 
 @dataclass
@@ -137,9 +142,9 @@ def analyze_branches(
             x = args[0]
             _, br = module.forward(x, return_branches=True)  # the same computation, its branches returned
             b = x.shape[0]
-            f_norm = x.detach().float().norm(dim=-1).reshape(b, -1).mean(1)
-            s, a = br["sym_update"].detach().float(), br["anti_update"].detach().float()
             xf = x.detach().float()
+            f_norm = xf.norm(dim=-1).reshape(b, -1).mean(1)
+            s, a = br["sym_update"].detach().float(), br["anti_update"].detach().float()
             d = (xf.select(-2, 0) - xf.select(-2, 1)) / 2  # the input difference the antisymmetric branch reads
             entry = current.setdefault(name, {"n": 0})
             parts = {
@@ -238,17 +243,13 @@ def branch_tables(analyses: list[BranchAnalysis]) -> str:
         lines.append(f"| {label} | {cells} |")
     lines += ["", "| Probe (role of each arm, held-out episodes) | " + " | ".join(names) + " |"]
     lines.append("|---|" + "---|" * len(analyses))
-    for kind, label in (
-        ("antisymmetric", "Antisymmetric features"),
-        ("symmetric", "Symmetric features"),
-        ("difference", "Control: input difference (f_L − f_R)/2"),
-    ):
+    for kind, label in _PROBE_LABELS.items():
         lines.append(f"| {label}, task average | " + " | ".join(
             f"{100 * a.probe_mean[kind]:.1f}%" if kind in a.probe_mean else "–" for a in analyses) + " |")  # fmt: skip
     tasks = list(dict.fromkeys(t for a in analyses for t in a.probes))
     for task in tasks:
         cells = " | ".join(
-            " / ".join(f"{100 * a.probes[task][k]:.1f}%" if k in a.probes[task] else "–" for k in _ORDER)
+            " / ".join(f"{100 * a.probes[task][k]:.1f}%" if k in a.probes[task] else "–" for k in PROBES)
             if task in a.probes
             else "–"
             for a in analyses
