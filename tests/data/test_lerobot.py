@@ -93,6 +93,8 @@ def _lerobot_python() -> str:
     (``bash scripts/setup_lerobot.sh`` makes it; lerobot pins an older torch than this environment's)."""
     python = os.environ.get("BIROAD_LEROBOT_PYTHON") or str(Path(__file__).parents[2] / ".venv-lerobot/bin/python")
     if not Path(python).is_file():
+        if reason := os.environ.get("BIROAD_LEROBOT_UNAVAILABLE"):  # .ci/run sets it when the disk cannot hold it
+            pytest.skip(f"no LeRobot environment: {reason}")
         if os.environ.get("CI"):
             pytest.fail(f"CI must test against the real lerobot; no interpreter at {python} (.ci/run makes one)")
         pytest.skip("no LeRobot environment: run 'bash scripts/setup_lerobot.sh' (or set BIROAD_LEROBOT_PYTHON)")
