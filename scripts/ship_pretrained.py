@@ -34,16 +34,34 @@ def full_run_numbers(results: Results) -> tuple[dict[str, dict[str, list[int]]],
     return dict(counts), dict(outcomes)
 
 
+def run_commits(given: list[str], runs: list[str], error) -> dict[str, str]:
+    """Each run's commit from ``--commit``: one for all, or ``RUN=COMMIT`` for every run."""
+    if len(given) == 1 and "=" not in given[0]:
+        return dict.fromkeys(runs, given[0])
+    pairs = dict(item.split("=", 1) for item in given if "=" in item)
+    if len(pairs) != len(given) or set(pairs) != set(runs):
+        error(f"--commit: give one commit, or RUN=COMMIT for each of {', '.join(runs)} (got {' '.join(given)})")
+    return pairs
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--bench", required=True, help="the bench root (biroad bench --root)")
     p.add_argument("--experiment", default="main-flow")
-    p.add_argument("--commit", required=True, help="the commit whose code trained and evaluated the runs")
+    p.add_argument(
+        "--commit",
+        required=True,
+        nargs="+",
+        metavar="[RUN=]COMMIT",
+        help="the commit whose code trained and evaluated the runs, or one per run as RUN=COMMIT (a run trained "
+        "over several sessions may name each, e.g. 3dfa-50_50='f283a1c, resumed on a86cd15')",
+    )
     p.add_argument("--runs", nargs="*", default=None, help="run names to ship (default: every run without -seed)")
     p.add_argument("--out", default=None, help="default: the package's pretrained folder")
     args = p.parse_args()
     folder = Path(args.bench) / args.experiment
     runs = args.runs or sorted(d.name for d in (folder / "runs").iterdir() if "-seed" not in d.name)
+    commits = run_commits(args.commit, runs, p.error)
     store = open_dataset(folder / "data" / "train.zarr", check_values=False)
     pool = {"experiment": args.experiment, "train_store": store.settings.to_json(), "rows": store.num_rows,
             "episodes": store.num_episodes}  # fmt: skip
@@ -60,7 +78,7 @@ def main() -> None:
             "seed": meta["train_config"]["seed"],
             "preset": meta["train_config"]["preset"],
             "steps": meta["step"],
-            "commit": args.commit,
+            "commit": commits[name],
             "pool": pool,
             "validation": meta.get("metrics", {}),
             "full_run": counts,

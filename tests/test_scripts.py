@@ -63,3 +63,27 @@ def test_swap_follow_compares_each_slot_with_both_arms_targets(tiny_run, tiny_st
     assert json.loads(out.read_text())["families"]["handover"]["swapped"] == per["swapped"]
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode != 0 and "exists" in again.stderr  # never over a file
+
+
+def test_ship_pretrained_records_each_runs_commit(tiny_run, tiny_store, tmp_path):
+    import shutil
+
+    from biroad.eval.results import Results
+
+    bench = tmp_path / "R" / "main-flow"
+    (bench / "data").mkdir(parents=True)
+    (bench / "data" / "train.zarr").symlink_to(store_path(tiny_store, "train"))
+    for name in ("a-3_3", "b-3_3"):
+        shutil.copytree(tiny_run, bench / "runs" / name)
+        res = Results()
+        res.add("3DFA", "3_3", "handover", "base", outcomes=[True, False], train_seed=0)
+        res.save(bench / "eval" / name / "results.json")
+    cmd = [sys.executable, str(SCRIPTS / "ship_pretrained.py"), "--bench", str(tmp_path / "R"), "--out"]
+    bad = subprocess.run([*cmd, str(tmp_path / "x"), "--commit", "a-3_3=abc"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "RUN=COMMIT for each of a-3_3, b-3_3" in bad.stderr
+    assert not (tmp_path / "x").exists()
+    subprocess.run([*cmd, str(tmp_path / "set"), "--commit", "a-3_3=abc", "b-3_3=def, resumed on 123"], check=True,
+                   capture_output=True, timeout=300)  # fmt: skip
+    models = json.loads((tmp_path / "set" / "manifest.json").read_text())["models"]
+    assert {k: v["commit"] for k, v in models.items()} == {"a-3_3": "abc", "b-3_3": "def, resumed on 123"}
+    assert models["a-3_3"]["full_run"] == {"handover": {"base": [1, 2]}}
