@@ -322,6 +322,9 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     prov = made.records[0].meta["bench"]
     assert prov["run"] == "3dfa-biroad-2_1" and prov["train"]["steps"] == 2 and prov["train_seconds"] > 0
     assert set(prov["pool"]) == {"train", "val"} and prov["policy_config"]["biroad"] == "biroad"
+    from biroad._code import code_commit
+
+    assert prov["trained_commit"] == prov["commit"] == code_commit()  # trained and evaluated by this code
     committed = tmp_path / "committed.json"
     shutil.copy(part, committed)
     shutil.copytree(there / "tiny" / "data", here / "tiny" / "data")  # the same pool, as collected again

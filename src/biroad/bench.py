@@ -336,22 +336,31 @@ _REUSE_FIELDS = (
 )
 
 
-def _bench_meta(experiment: str, run_dir: Path, prov: dict[str, Any], spent: dict[str, float]) -> dict[str, Any]:
+def _bench_meta(
+    experiment: str, run_dir: Path, eval_dir: Path, prov: dict[str, Any], spent: dict[str, float]
+) -> dict[str, Any]:
     """A record's ``meta["bench"]``: which run of which experiment it is and what the run was made from (the pool's
-    digest, its settings), the code that trained it (its config.json's, None before runs recorded it) and the code
-    that evaluated it, with its training time where this root timed it (``--reuse`` reads it)."""
+    digest, its settings), the code that trained it (its config.json's, None before runs recorded it; a resumed run
+    as ``A, resumed at step N on B``) and the code that played its evaluation's episodes (``A + B`` when resumed
+    on other code, None when the folder predates the record), with its training time where this root timed it
+    (``--reuse`` reads it)."""
     from biroad._code import code_version
+    from biroad.eval.rollout import evaluation_codes
 
     seconds = spent.get(f"train/{run_dir.name}")
     trained = json.loads((run_dir / "config.json").read_text()).get("code") or {}
-    code = code_version()
+    trained_commit = trained.get("commit")
+    for leg in trained.get("resumed", []):
+        if leg.get("commit") != trained_commit:
+            trained_commit = f"{trained_commit}, resumed at step {leg.get('step')} on {leg.get('commit')}"
+    codes = evaluation_codes(eval_dir)
     return {
         "experiment": experiment.partition(":")[0],
         "run": run_dir.name,
         **prov,
-        "trained_commit": trained.get("commit"),
-        "commit": code["commit"],
-        "biroad_version": code["biroad_version"],
+        "trained_commit": trained_commit,
+        "commit": " + ".join(str(c) for c in codes) if codes else None,
+        "biroad_version": code_version()["biroad_version"],
         "train_seconds": round(seconds, 1) if seconds is not None else None,
     }
 
@@ -730,7 +739,7 @@ def run_experiment(
             str(run_dir), str(eval_dir), eval_tasks, n_eval, method=label, composition=comp, train_seed=seed, **where_to
         )
         res = timed(f"eval/{key}", lambda ecfg=ecfg: evaluate(ecfg))
-        made = _bench_meta(name, run_dir, provenance[key], spent)  # once a run: its config.json read once
+        made = _bench_meta(name, run_dir, eval_dir, provenance[key], spent)  # once a run: its config.json read once
         for rec in res.records:
             add(rec, {**rec.meta, "bench": made})
     # a part's tables (of some methods, compositions or families) beside the whole's, never over them

@@ -190,3 +190,16 @@ def test_verdicts_are_deterministic():
     b = evaluate_claims(main_flow=_main(0.05, 0.1))
     assert [(f.value, f.ci) for v in a for f in v.findings] == [(f.value, f.ci) for v in b for f in v.findings]
     assert np.isfinite([f.value for f in a[0].findings]).all()
+
+
+def test_provenance_names_the_pool_and_each_runs_code_resumes_included():
+    from biroad.eval.claims import provenance
+
+    res = Results()
+    a, b = "a" * 40, "b" * 40
+    for method, trained in ((L.flow, a), (L.flow_biroad, f"{a}, resumed at step 1000 on {b}")):
+        res.add(method, "50_50", "handover", "base", outcomes=[True], train_seed=0,
+                meta={"bench": {"pool": {"train": "c" * 64}, "trained_commit": trained}})  # fmt: skip
+    text = provenance(res)
+    assert f"training pool {'c' * 12}" in text
+    assert f"trained at {'a' * 12}, {'a' * 12}, resumed at step 1000 on {'b' * 12}" in text

@@ -33,6 +33,9 @@ def test_evaluation_records_resumes_and_writes_results(run, tmp_path, monkeypatc
     assert res.methods() == ["3DFA"] and res.compositions() == ["3_3"]
     assert Results.load(out / "results.json").records[0].episodes is not None
     summary_table(res)  # renders
+    from biroad._code import code_commit
+
+    assert ro.evaluation_codes(out) == [code_commit()]  # the code that played the episodes
 
     # an interruption: the last record was cut off mid-write; only that episode is redone
     lines = (out / "episodes.jsonl").read_text().splitlines()
@@ -40,8 +43,11 @@ def test_evaluation_records_resumes_and_writes_results(run, tmp_path, monkeypatc
     calls = []
     real = ro.EpisodeRunner.run
     monkeypatch.setattr(ro.EpisodeRunner, "run", lambda self, *a, **kw: calls.append(a) or real(self, *a, **kw))
+    monkeypatch.setattr("biroad._code.code_commit", lambda: "other")  # resumed on other code: both listed
     evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=2, progress=False))
-    assert len(calls) == 1
+    assert len(calls) == 1 and ro.evaluation_codes(out) == [code_commit(), "other"]
+    evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=2, progress=False))  # nothing to play
+    assert len(calls) == 1 and ro.evaluation_codes(out) == [code_commit(), "other"]
     again = read_records(out / "episodes.jsonl")
     assert len(again) == 4 and again[:3] == records[:3]
     # a larger evaluation adds episodes, never redoing finished ones

@@ -48,6 +48,10 @@ def test_two_steps_then_resume_equals_three_steps_straight(tiny_store, tmp_path)
     straight = train(cfg(tiny_store, tmp_path / "a", steps=3))
     train(cfg(tiny_store, tmp_path / "b", steps=2, schedule_steps=3))  # as if stopped after 2 of 3 steps
     resumed = train(cfg(tiny_store, tmp_path / "b", steps=3), resume=True)
+    from biroad._code import code_commit
+
+    code = json.loads((resumed / "config.json").read_text())["code"]  # which code took it on, from which step
+    assert code["commit"] == code_commit() and code["resumed"] == [{"step": 2, "commit": code_commit()}]
     wa, wb = weights(straight), weights(resumed)
     assert wa.keys() == wb.keys()
     for k in wa:

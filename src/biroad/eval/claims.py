@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -337,6 +338,11 @@ def evaluate_claims(
     ]
 
 
+def _short_commits(text: str) -> str:
+    """Every full commit hash in ``text`` cut to its first 12 digits (``A, resumed at step N on B`` stays whole)."""
+    return re.sub(r"\b([0-9a-f]{12})[0-9a-f]{28}\b", r"\1", text)
+
+
 def provenance(results: Results) -> str:
     """One line on where a results file's numbers come from: its methods, training seeds, and the pool digests and
     commits its records carry (``meta.bench``, written by ``biroad bench``), or that it carries none."""
@@ -348,7 +354,7 @@ def provenance(results: Results) -> str:
     if not benches:
         return text + "; pool and commit not recorded (written before `biroad bench` recorded them)"
     pools = sorted({str(b.get("pool", {}).get("train", "?"))[:12] for b in benches})
-    trained = sorted({str(b.get("trained_commit") or "?")[:12] for b in benches})
+    trained = sorted({_short_commits(str(b.get("trained_commit") or "?")) for b in benches})
     unrecorded = len(results.records) - len(benches)
     return f"{text}; training pool {', '.join(pools)}; trained at {', '.join(trained)}" + (
         f"; {unrecorded} records without provenance" if unrecorded else ""

@@ -353,6 +353,24 @@ def _claim(out: Path, info: dict[str, Any], cfg: EvalConfig) -> None:
     atomic_write_text(path, json.dumps(setup, indent=2) + "\n")
 
 
+def _note_code(out: Path) -> None:
+    """Add this process's commit to ``out/eval.json``'s ``codes``: the code that played episodes here (a folder
+    resumed on other code lists each; one older than this record has none, and that is not guessed)."""
+    from biroad._code import code_commit
+
+    path = out / SETUP_FILE
+    setup = json.loads(path.read_text())
+    codes = list(setup.get("codes") or [])
+    if codes[-1:] != [code_commit()]:
+        atomic_write_text(path, json.dumps({**setup, "codes": [*codes, code_commit()]}, indent=2) + "\n")
+
+
+def evaluation_codes(out: str | Path) -> list[str | None]:
+    """The commits whose code played the episodes of an evaluation folder, in order (empty when not recorded)."""
+    path = Path(out) / SETUP_FILE
+    return list(json.loads(path.read_text()).get("codes") or []) if path.is_file() else []
+
+
 def evaluate(cfg: EvalConfig) -> Results:
     """Evaluate (or resume evaluating) a checkpoint; returns the results (also in ``out/results.json``)."""
     from biroad.data.seeds import eval_episodes
@@ -415,6 +433,8 @@ def evaluate(cfg: EvalConfig) -> Results:
             runner.close()
     if bar is not None:
         bar.close()
+    if jobs:
+        _note_code(out)
     results = records_to_results(
         records,
         method=method,

@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from biroad._code import code_version
+from biroad._io import atomic_write_text
 from biroad._progress import progress_bar
 from biroad.data import KeyposeDataset, collate, open_dataset, to_device
 from biroad.data.store import StoreSettings
@@ -282,6 +283,17 @@ def check_unlocked(run_dir: str | os.PathLike[str]) -> None:
         _RunLock(Path(run_dir)).release()
 
 
+def _note_resumed_code(path: Path, step: int) -> None:
+    """Add ``{"step": ..., "commit": ...}`` to config.json's ``code["resumed"]``: which code took the run on from
+    which step (a run trained across sessions on other commits says so; ``biroad bench`` results record it)."""
+    if not path.is_file():
+        return
+    record = json.loads(path.read_text())
+    code = dict(record.get("code") or {})
+    code["resumed"] = [*code.get("resumed", []), {"step": step, "commit": code_version()["commit"]}]
+    atomic_write_text(path, json.dumps({**record, "code": code}, indent=1, default=str))
+
+
 class Trainer:
     """One training run (``train`` is the usual way in): ``Trainer(cfg, resume=...)`` sets up the data, the
     policy and the optimiser and starts or resumes the run; ``fit()`` trains to ``cfg.steps``."""
@@ -424,6 +436,8 @@ class Trainer:
         self.opt.load_state_dict(state["optimizer"])
         self.sched.load_state_dict(state["scheduler"])
         self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
+        if self.rank == 0:
+            _note_resumed_code(self.run_dir / "config.json", self.step)
         self.best = state["best"]
         rank = self.rank
         torch.set_rng_state(state["torch_rng"][rank] if state["torch_rng"].dim() > 1 else state["torch_rng"])
