@@ -371,3 +371,18 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     (tmp_path / "legacy.json").write_text(json.dumps(raw))
     with pytest.raises(ValueError, match=r"carry no bench provenance"):
         run_experiment(exp, here, reuse=[tmp_path / "legacy.json"], **part_only)
+
+
+def test_a_runs_provenance_names_each_change_of_code_once(tmp_path):
+    from biroad.bench import _bench_meta
+
+    run, ev = tmp_path / "run", tmp_path / "eval"
+    run.mkdir()
+    ev.mkdir()
+    legs = [{"step": 10, "commit": "a"}, {"step": 20, "commit": "b"}, {"step": 30, "commit": "b"}]
+    (run / "config.json").write_text(json.dumps({"code": {"commit": "a", "resumed": legs}}))
+    (ev / "eval.json").write_text(json.dumps({"codes": ["b", "c"]}))
+    made = _bench_meta("main-flow", run, ev, {}, {})
+    assert made["trained_commit"] == "a, resumed at step 20 on b" and made["commit"] == "b + c"
+    (ev / "eval.json").write_text("{}")  # a folder older than the record: not guessed
+    assert _bench_meta("main-flow", run, ev, {}, {})["commit"] is None

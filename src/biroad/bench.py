@@ -349,10 +349,11 @@ def _bench_meta(
 
     seconds = spent.get(f"train/{run_dir.name}")
     trained = json.loads((run_dir / "config.json").read_text()).get("code") or {}
-    trained_commit = trained.get("commit")
-    for leg in trained.get("resumed", []):
-        if leg.get("commit") != trained_commit:
+    trained_commit = last = trained.get("commit")
+    for leg in trained.get("resumed", []):  # a resume on the code of the leg before it changes nothing
+        if leg.get("commit") != last:
             trained_commit = f"{trained_commit}, resumed at step {leg.get('step')} on {leg.get('commit')}"
+            last = leg.get("commit")
     codes = evaluation_codes(eval_dir)
     return {
         "experiment": experiment.partition(":")[0],

@@ -358,11 +358,11 @@ def _note_code(out: Path) -> None:
     resumed on other code lists each; one older than this record has none, and that is not guessed)."""
     from biroad._code import code_commit
 
-    path = out / SETUP_FILE
+    path, code = out / SETUP_FILE, code_commit()
     setup = json.loads(path.read_text())
     codes = list(setup.get("codes") or [])
-    if codes[-1:] != [code_commit()]:
-        atomic_write_text(path, json.dumps({**setup, "codes": [*codes, code_commit()]}, indent=2) + "\n")
+    if codes[-1:] != [code]:
+        atomic_write_text(path, json.dumps({**setup, "codes": [*codes, code]}, indent=2) + "\n")
 
 
 def evaluation_codes(out: str | Path) -> list[str | None]:
