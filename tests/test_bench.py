@@ -321,6 +321,8 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     made = Results.load(part)
     prov = made.records[0].meta["bench"]
     assert prov["run"] == "3dfa-biroad-2_1" and prov["train"]["steps"] == 2 and prov["train_seconds"] > 0
+    run_seconds = json.loads((there / "tiny" / "runs" / "3dfa-biroad-2_1" / "last.json").read_text())["seconds"]
+    assert prov["train_seconds"] == round(run_seconds, 1)  # the run's own time, kept with its checkpoints
     assert set(prov["pool"]) == {"train", "val"} and prov["policy_config"]["biroad"] == "biroad"
     from biroad._code import code_commit
 

@@ -10,7 +10,9 @@ Each experiment writes into ``<root>/<name>/``::
     results.json          every method and composition together (the results-file schema)
     report/               summary and per-task tables (Markdown, LaTeX, TSV) and the bar plot
     timings.json          seconds per stage, and ``wall``: the calls' time summed, less than the stages' sum
-                          when trainings run side by side (``jobs``), more when parts ran at the same time
+                          when trainings run side by side (``jobs``), more when parts ran at the same time; a
+                          record's ``train_seconds`` is the run's own time instead (its last checkpoint's, summed
+                          over the sessions it was trained in, ``Trainer.trained_seconds``)
     parts/<part>/         results.json and report/ of a part (``methods``, ``compositions``: ``biroad bench NAME
                           --methods dp3 act --compositions 50_50``), whose runs are the whole experiment's
 
@@ -336,6 +338,14 @@ _REUSE_FIELDS = (
 )
 
 
+def _run_seconds(run_dir: Path) -> float | None:
+    """The run's own training time (its last checkpoint's ``seconds``, summed over the segments it was trained in,
+    ``Trainer.trained_seconds``), or None where its checkpoints predate keeping it."""
+    path = run_dir / "last.json"
+    seconds = json.loads(path.read_text()).get("seconds") if path.is_file() else None
+    return float(seconds) if seconds is not None else None
+
+
 def _bench_meta(
     experiment: str, run_dir: Path, eval_dir: Path, prov: dict[str, Any], spent: dict[str, float]
 ) -> dict[str, Any]:
@@ -347,7 +357,9 @@ def _bench_meta(
     from biroad._code import code_version
     from biroad.eval.rollout import evaluation_codes
 
-    seconds = spent.get(f"train/{run_dir.name}")
+    seconds = _run_seconds(run_dir)
+    if seconds is None:  # a run whose checkpoints predate keeping it: this root's timings (a killed segment is lost)
+        seconds = spent.get(f"train/{run_dir.name}")
     trained = json.loads((run_dir / "config.json").read_text()).get("code") or {}
     trained_commit = last = trained.get("commit")
     for leg in trained.get("resumed", []):  # a resume on the code of the leg before it changes nothing
@@ -463,10 +475,10 @@ def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say) -> None:
     threads = max(1, cores // jobs)
     say(f"   {len(todo)} trainings, {jobs} at a time, {threads} thread(s) each")
     with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
-        futures = {
-            pool.submit(_train_job, replace(tcfg, progress=False), threads): (label, key, comp, tcfg.seed)
-            for label, key, comp, _, _, tcfg in todo
-        }
+        futures, futures_dirs = {}, {}
+        for label, key, comp, _, run_dir, tcfg in todo:
+            fut = pool.submit(_train_job, replace(tcfg, progress=False), threads)
+            futures[fut], futures_dirs[fut] = (label, key, comp, tcfg.seed), run_dir
         failed = []
         for fut in as_completed(futures):
             label, key, comp, seed = futures[fut]
@@ -476,8 +488,10 @@ def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say) -> None:
                 failed.append(f"{label} at {comp}, seed {seed}: {e}")
                 say(f"   training {label} at {comp}, seed {seed} FAILED: {e} (the others go on)")
                 continue
-            total = timings.add(f"train/{key}", seconds)
-            say(f"   trained {label} at {comp}, seed {seed}, in {total[f'train/{key}'] / 60:.1f} min")
+            timings.add(f"train/{key}", seconds)
+            run_seconds = _run_seconds(Path(futures_dirs[fut]))
+            took = f"{run_seconds / 60:.1f} min" if run_seconds is not None else f"{seconds / 60:.1f} min this call"
+            say(f"   trained {label} at {comp}, seed {seed}, in {took}")
     if failed:
         raise RuntimeError("trainings failed: " + "; ".join(failed))
 

@@ -61,6 +61,23 @@ def test_two_steps_then_resume_equals_three_steps_straight(tiny_store, tmp_path)
     assert any(not torch.equal(weights(init)[k], wa[k]) for k in wa)
 
 
+def test_a_run_resumed_in_segments_keeps_its_training_time(tiny_store, tmp_path):
+    run = train(cfg(tiny_store, tmp_path / "r", steps=2, schedule_steps=6))  # a session stopped after 2 of 6 steps
+    first = json.loads((run / "last.json").read_text())["seconds"]
+    train(cfg(tiny_store, run, steps=4, schedule_steps=6), resume=True)
+    last = json.loads((run / "last.json").read_text())
+    ckpt = resolve_checkpoint(run / "last.json")
+    assert last["seconds"] > first > 0 and json.loads((ckpt / "meta.json").read_text())["seconds"] == last["seconds"]
+    seconds = [json.loads(x)["seconds"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert seconds == sorted(seconds) and seconds[-1] <= last["seconds"]  # counted on across the resume
+    # a checkpoint from before runs kept their time: resumed, the run's time is unknown rather than undercounted
+    state = torch.load(ckpt / "train_state.pt", weights_only=True)
+    del state["seconds"]
+    torch.save(state, ckpt / "train_state.pt")
+    train(cfg(tiny_store, run, steps=6), resume=True)
+    assert "seconds" not in json.loads((run / "last.json").read_text())
+
+
 def test_run_folder_layout_metrics_and_best(tiny_store, tmp_path):
     run = train(cfg(tiny_store, tmp_path / "r", steps=4))
     best = json.loads((run / "best.json").read_text())

@@ -325,6 +325,10 @@ class Trainer:
         self._set_up_data()
         self._set_up_model()
         self.step, self.epoch, self.batch_in_epoch, self.best = 0, 0, 0, -1.0
+        # the run's training seconds before this segment (``trained_seconds``); None: a run resumed from a checkpoint
+        # written before checkpoints kept them, whose earlier segments' time is unknown
+        self.seconds_before: float | None = 0.0
+        self._segment_t0: float | None = None
         if resume:
             self._resume()
         else:
@@ -439,6 +443,7 @@ class Trainer:
         if self.rank == 0:
             _note_resumed_code(self.run_dir / "config.json", self.step)
         self.best = state["best"]
+        self.seconds_before = state.get("seconds")
         rank = self.rank
         torch.set_rng_state(state["torch_rng"][rank] if state["torch_rng"].dim() > 1 else state["torch_rng"])
         self.gen.set_state(state["generator"][rank] if state["generator"].dim() > 1 else state["generator"])
@@ -485,6 +490,15 @@ class Trainer:
             seed=self.cfg.seed,
         )
 
+    def trained_seconds(self) -> float | None:
+        """The run's training time so far, summed over its segments (a run resumed across sessions counts each once,
+        up to the checkpoint it was resumed from: steps trained again after a kill count once); None where a segment
+        before this one predates checkpoints that kept it."""
+        if self.seconds_before is None:
+            return None
+        now = time.perf_counter() - self._segment_t0 if self._segment_t0 is not None else 0.0
+        return self.seconds_before + now
+
     def checkpoint(self, metrics: dict[str, float]) -> Path | None:
         """Save the current step (rank 0; every rank's RNG states under DDP) and move the pointers: ``last``, and
         ``best`` where the validation accuracy is at least the best so far (the last without validation)."""
@@ -503,9 +517,12 @@ class Trainer:
             "torch_rng": torch_rng,
             "generator": gen_state,
         }
-        meta = {"metrics": metrics, "train_config": self.cfg.to_json(), "method": self.method}
+        seconds = self.trained_seconds()
+        timed = {} if seconds is None else {"seconds": round(seconds, 2)}
+        state.update(timed)
+        meta = {"metrics": metrics, "train_config": self.cfg.to_json(), "method": self.method, **timed}
         path = save_checkpoint(self.run_dir, self.step, self.policy, ema=self.ema, train_state=state, meta=meta)
-        set_pointer(self.run_dir, "last", path, step=self.step)
+        set_pointer(self.run_dir, "last", path, step=self.step, **timed)
         score = metrics.get("val/pos_acc_1cm")
         if score is None and self.cfg.val is None:
             set_pointer(self.run_dir, "best", path, step=self.step, rule="last (no validation set)")
@@ -534,7 +551,8 @@ class Trainer:
         if cfg.compile:
             model = torch.compile(model)
         use_bf16 = cfg.bf16 if cfg.bf16 is not None else self.device.type == "cuda"
-        log = _Log(self.run_dir, rank, resume_step=self.step)
+        self._segment_t0 = time.perf_counter()
+        log = _Log(self.run_dir, rank, resume_step=self.step, seconds_before=self.seconds_before or 0.0)
         bar = None
         if rank == 0 and cfg.progress:
             bar = progress_bar(total=cfg.steps, initial=self.step, desc=f"train {self.method}", unit="it")
@@ -582,10 +600,12 @@ class Trainer:
 
 
 class _Log:
-    """Scalars to TensorBoard (``<run>/tb``) and to ``<run>/metrics.jsonl`` (rank 0 only)."""
+    """Scalars to TensorBoard (``<run>/tb``) and to ``<run>/metrics.jsonl`` (rank 0 only), each line with the run's
+    training ``seconds`` so far (counted on from ``seconds_before``, the resumed checkpoint's)."""
 
-    def __init__(self, run_dir: Path, rank: int, *, resume_step: int) -> None:
-        self.path, self.writer, self.t0 = run_dir / "metrics.jsonl", None, time.perf_counter()
+    def __init__(self, run_dir: Path, rank: int, *, resume_step: int, seconds_before: float = 0.0) -> None:
+        self.path, self.writer = run_dir / "metrics.jsonl", None
+        self.t0 = time.perf_counter() - seconds_before
         if rank == 0:
             from torch.utils.tensorboard import SummaryWriter
 
