@@ -178,6 +178,29 @@ def test_the_page_and_the_command(tmp_path, capsys):
     assert "give at least one results file" in capsys.readouterr().err
 
 
+def test_an_experiments_parts_read_as_one(tmp_path, capsys):
+    """``--main-flow A B``: the parts' files of one experiment (e.g. a composition's second seed written as a part)
+    decide as the whole's file does; a record two files both hold is refused, naming both."""
+    whole = _main(0.1, 0.25)
+    paths = []
+    for comp in whole.compositions():
+        part = Results([r for r in whole.records if r.composition == comp])
+        paths.append(part.save(tmp_path / f"part_{comp}.json"))
+    whole.save(tmp_path / "whole.json")
+    a, b = evaluate_claims(main_flow=whole), evaluate_claims(main_flow=Results.load_all(paths))
+    assert [(f.value, f.ci) for v in a for f in v.findings] == [(f.value, f.ci) for v in b for f in v.findings]
+    assert main(["claims", "--main-flow", *map(str, paths)]) == 0
+    page = capsys.readouterr().out
+    assert "[part_50_50.json](" in page and "[part_95_5.json](" in page and page.count("| **confirmed** |") == 2
+    assert main(["report", *map(str, paths)]) == 0
+    from_parts = capsys.readouterr().out
+    assert main(["report", str(tmp_path / "whole.json")]) == 0
+    assert capsys.readouterr().out == from_parts  # the two parts render as the whole
+    assert main(["claims", "--main-flow", str(paths[0]), str(tmp_path / "whole.json")]) == 2
+    err = capsys.readouterr().err
+    assert "both hold" in err and str(paths[0]) in err and "whole.json" in err
+
+
 def test_claims_reject_a_file_that_is_not_results(tmp_path, capsys):
     bad = tmp_path / "x.json"
     bad.write_text(json.dumps({"format": "other"}))

@@ -29,9 +29,9 @@ def _report(args: argparse.Namespace) -> int:
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.results import Results
 
-    results = Results.load(args.results)
+    results = Results.load_all(args.results)
     if len(results) == 0:
-        raise ValueError(f"{args.results} holds no records; nothing to render")
+        raise ValueError(f"{' '.join(args.results)} holds no records; nothing to render")
     show_ci = not args.no_ci
     print(summary_table(results, fmt=args.format, show_ci=show_ci))
     print(per_task_table(results, fmt=args.format))
@@ -69,7 +69,7 @@ def _claims(args: argparse.Namespace) -> int:
             "give at least one results file: --main-flow, --main-pi0, --ablations, --data-baselines (each a "
             "`biroad bench` experiment's results.json) or --branches (`biroad analyze branches --out` files)"
         )
-    loaded = {k: Results.load(v) for k, v in given.items()}
+    loaded = {k: Results.load_all(v) for k, v in given.items()}
     verdicts = evaluate_claims(
         main_flow=loaded.get("main-flow"),
         main_pi0=loaded.get("main-pi0"),
@@ -77,12 +77,12 @@ def _claims(args: argparse.Namespace) -> int:
         data_baselines=loaded.get("data-baselines"),
         branches=args.branches,
     )
-    links = {k: [relative_link(v, args.out)] for k, v in given.items()}
+    links = {k: [relative_link(f, args.out) for f in v] for k, v in given.items()}
     if args.branches:
         links["branches"] = [relative_link(b, args.out) for b in args.branches]
     words = ["biroad", "claims"]
     for k, v in given.items():
-        words += [f"--{k}", v]
+        words += [f"--{k}", *v]
     if args.branches:
         words += ["--branches", *args.branches]
     if args.out is not None:
@@ -460,7 +460,9 @@ def _diagnostic_args(p: argparse.ArgumentParser, *, episodes: int, max_steps: bo
 
 
 def _report_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("results", help="path of a results JSON file")
+    p.add_argument(
+        "results", nargs="+", help="path of a results JSON file (several: read as one, e.g. an experiment's parts)"
+    )
     p.add_argument(
         "--format",
         choices=("markdown", "latex", "tsv"),
@@ -480,12 +482,11 @@ def _report_args(p: argparse.ArgumentParser) -> None:
 
 
 def _claims_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--main-flow", default=None, metavar="RESULTS", help="`biroad bench main-flow`'s results.json")
-    p.add_argument("--main-pi0", default=None, metavar="RESULTS", help="`biroad bench main-pi0`'s results.json")
-    p.add_argument("--ablations", default=None, metavar="RESULTS", help="`biroad bench ablations`'s results.json")
-    p.add_argument(
-        "--data-baselines", default=None, metavar="RESULTS", help="`biroad bench data-baselines`'s results.json"
-    )
+    parts = " (or its parts' files, read as one)"
+    for name in ("main-flow", "main-pi0", "ablations", "data-baselines"):
+        p.add_argument(
+            f"--{name}", nargs="+", default=None, metavar="RESULTS", help=f"`biroad bench {name}`'s results.json{parts}"
+        )
     p.add_argument("--branches", nargs="+", default=None, metavar="JSON", help="`biroad analyze branches --out` files")
     p.add_argument("--out", default=None, help="write the page here (links relative to it) instead of stdout")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")

@@ -355,6 +355,32 @@ class Results:
             raise ValueError(f"{path}: not valid JSON ({e}); is the file truncated?") from e
         return cls.from_json(data, source=str(path))
 
+    @classmethod
+    def load_all(cls, paths: Sequence[str | Path]) -> Results:
+        """Several results files read as one: the parts of an experiment (``biroad bench NAME --methods ... |
+        --compositions ... | --seeds ...`` writes each part's file), e.g. a composition's second training seed beside
+        the whole's first. A record that two files both hold (the same method, composition, task, configuration
+        and training seed) is refused, naming both files: one of them is the right one, not both."""
+        if not paths:
+            raise ValueError("give at least one results file")
+        loaded = [(str(p), cls.load(p)) for p in paths]
+        if len(loaded) == 1:
+            return loaded[0][1]
+        methods = dict.fromkeys(m for _, r in loaded for m in r.methods())
+        out = cls(methods=list(methods), tasks=list(dict.fromkeys(t for _, r in loaded for t in r.tasks())))
+        source: dict[tuple[str, str, str, str, int], str] = {}
+        for where, results in loaded:
+            for rec in results.records:
+                if rec.key in source:
+                    m, c, t, r, s = rec.key
+                    raise ValueError(
+                        f"{source[rec.key]} and {where} both hold method={m!r}, composition={c!r}, task={t!r}, "
+                        f"role_config={r!r}, train_seed={s}: give only one of them for it"
+                    )
+                source[rec.key] = where
+                out._insert(rec, where=where)
+        return out
+
 
 def _average(items: Sequence[RoleMetrics]) -> RoleMetrics:
     """Mean over training seeds of rate-only metrics (no intervals)."""
