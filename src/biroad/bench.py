@@ -475,13 +475,13 @@ def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say) -> None:
     threads = max(1, cores // jobs)
     say(f"   {len(todo)} trainings, {jobs} at a time, {threads} thread(s) each")
     with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
-        futures, futures_dirs = {}, {}
-        for label, key, comp, _, run_dir, tcfg in todo:
-            fut = pool.submit(_train_job, replace(tcfg, progress=False), threads)
-            futures[fut], futures_dirs[fut] = (label, key, comp, tcfg.seed), run_dir
+        futures = {
+            pool.submit(_train_job, replace(tcfg, progress=False), threads): (label, key, comp, tcfg.seed, run_dir)
+            for label, key, comp, _, run_dir, tcfg in todo
+        }
         failed = []
         for fut in as_completed(futures):
-            label, key, comp, seed = futures[fut]
+            label, key, comp, seed, run_dir = futures[fut]
             try:
                 seconds = fut.result()
             except Exception as e:  # say so now; the others train on, then the bench stops
@@ -489,7 +489,7 @@ def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say) -> None:
                 say(f"   training {label} at {comp}, seed {seed} FAILED: {e} (the others go on)")
                 continue
             timings.add(f"train/{key}", seconds)
-            run_seconds = _run_seconds(Path(futures_dirs[fut]))
+            run_seconds = _run_seconds(run_dir)
             took = f"{run_seconds / 60:.1f} min" if run_seconds is not None else f"{seconds / 60:.1f} min this call"
             say(f"   trained {label} at {comp}, seed {seed}, in {took}")
     if failed:
