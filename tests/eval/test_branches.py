@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -46,6 +48,7 @@ def test_analyze_branches_of_a_trained_run(tiny_biroad_run, tiny_store, tmp_path
     val = store_path(tiny_store, "train")  # 3 + 3 episodes (a held-out store in real use)
     a = analyze_branches(tiny_biroad_run, val)
     assert a.rows == open_dataset(val).num_rows and a.modules and set(a.alpha) == {"base", "reversed"}
+    assert a.train_seed == json.loads((tiny_biroad_run / "config.json").read_text())["train"]["seed"]
     for cfg in a.alpha.values():
         assert cfg["alpha_s"] >= 0 and cfg["alpha_a"] >= 0 and np.isfinite(list(cfg.values())).all()
     assert a.probes["handover"]["symmetric"] == 0.5 and 0.0 <= a.probes["handover"]["antisymmetric"] <= 1.0

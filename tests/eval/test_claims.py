@@ -132,6 +132,11 @@ def test_the_branch_claim_tests_the_antisymmetric_probe_against_chance(tmp_path)
         v["difference"] = 0.9
     assert "input difference (f_L − f_R)/2" in evaluate_claims(branches=[with_control])[5].note
     assert "90.0%" in evaluate_claims(branches=[with_control])[5].note
+    seed1 = evaluate_claims(branches=[with_control, {**with_control, "train_seed": 1}])[5]  # two seeds' models
+    assert [f.label.split(": ")[0] for f in seed1.findings] == [
+        f"{L.flow_biroad} at 95:5",
+        f"{L.flow_biroad} at 95:5, training seed 1",
+    ]
     other = tmp_path / "other.json"
     other.write_text(json.dumps(_branch([0.9, 0.9, 0.9, 0.9])))
     both = evaluate_claims(branches=[path, other])
@@ -196,6 +201,13 @@ def test_an_experiments_parts_read_as_one(tmp_path, capsys):
     from_parts = capsys.readouterr().out
     assert main(["report", str(tmp_path / "whole.json")]) == 0
     assert capsys.readouterr().out == from_parts  # the two parts render as the whole
+    # a composition with a second training seed beside the other's first: each finding says on how many it stands
+    Results([r for r in whole.records if r.composition == "50_50" and r.train_seed == 0]).save(tmp_path / "s0.json")
+    assert main(["claims", "--main-flow", str(tmp_path / "s0.json"), str(paths[1])]) == 0
+    page = capsys.readouterr().out
+    rows = [line.split(" | ")[2] for line in page.splitlines() if line.startswith("| (3DFA + BiRoAD)")]
+    assert rows and set(rows) == {"1", "2"}
+    assert "The findings with 1 under Seeds (from `main-flow`) stand on one training seed" in page
     assert main(["claims", "--main-flow", str(paths[0]), str(tmp_path / "whole.json")]) == 2
     err = capsys.readouterr().err
     assert "both hold" in err and str(paths[0]) in err and "whole.json" in err

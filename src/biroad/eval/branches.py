@@ -52,6 +52,7 @@ class BranchAnalysis:
     alpha_per_module: dict[str, dict[str, dict[str, float]]]
     probes: dict[str, dict[str, float]]  # task -> {"symmetric", "antisymmetric", "difference"}: accuracy (0..1)
     probe_mean: dict[str, float] = field(default_factory=dict)  # task-averaged
+    train_seed: int = 0  # the run's training seed (files written before it was recorded: read as 0)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -229,6 +230,7 @@ def analyze_branches(
         alpha_per_module=per_module,
         probes=probes,
         probe_mean={k: float(np.mean([p[k] for p in probes.values()])) for k in PROBES},
+        train_seed=int(info["seed"]),
     )
 
 

@@ -254,15 +254,19 @@ def _load_branches(paths: Sequence[str | Path | Mapping[str, Any]] | None) -> li
     return out
 
 
+def _analysed(analysis: Mapping[str, Any]) -> str:
+    """Which model an analysis is of: its method and composition, and its training seed where not 0."""
+    seed = int(analysis.get("train_seed", 0))
+    where = f"{analysis.get('method', '?')} at {composition_label(str(analysis.get('composition', '?')))}"
+    return where + (f", training seed {seed}" if seed else "")
+
+
 def _probe_finding(analysis: Mapping[str, Any], *, n_bootstrap: int = 2000, seed: int = 0) -> Finding:
     acc = np.array([100.0 * float(v["antisymmetric"]) for v in analysis["probes"].values()])
     rng = np.random.default_rng(seed)
     boot = acc[rng.integers(0, len(acc), size=(n_bootstrap, len(acc)))].mean(axis=1) - 50.0
     lo, hi = np.percentile(boot, [2.5, 97.5])
-    label = (
-        f"{analysis.get('method', '?')} at {composition_label(str(analysis.get('composition', '?')))}: "
-        f"antisymmetric probe accuracy − 50% ({len(acc)} families)"
-    )
+    label = f"{_analysed(analysis)}: antisymmetric probe accuracy − 50% ({len(acc)} families)"
     interval = Interval(float(lo), float(hi))
     return Finding(label, float(acc.mean() - 50.0), interval, "branches", item=analysis.get("_item"))
 
@@ -279,8 +283,7 @@ def _claim_branches(analyses: list[dict[str, Any]]) -> ClaimVerdict:
         "untrained model's features may carry it too)."
     )
     control = [
-        f"{a.get('method', '?')} at {composition_label(str(a.get('composition', '?')))} "
-        f"{100 * float(np.mean([v['difference'] for v in a['probes'].values()])):.1f}%"
+        f"{_analysed(a)} {100 * float(np.mean([v['difference'] for v in a['probes'].values()])):.1f}%"
         for a in analyses
         if all("difference" in v for v in a["probes"].values())
     ]
@@ -422,8 +425,8 @@ def claims_page(
     if one_seed:
         lines += [
             "",
-            f"Findings from {', '.join(f'`{k}`' for k in one_seed)} stand on one training seed: their intervals "
-            "resample episodes only, so a seed's own variation is not in them.",
+            f"The findings with 1 under Seeds (from {', '.join(f'`{k}`' for k in one_seed)}) stand on one training "
+            "seed: their intervals resample episodes only, so a seed's own variation is not in them.",
         ]
     if sources:
         lines += ["", "## Sources", ""]
