@@ -352,8 +352,8 @@ def _bench_meta(
     """A record's ``meta["bench"]``: which run of which experiment it is and what the run was made from (the pool's
     digest, its settings), the code that trained it (its config.json's, None before runs recorded it; a resumed run
     as ``A, resumed at step N on B``) and the code that played its evaluation's episodes (``A + B`` when resumed
-    on other code, None when the folder predates the record), with its training time where this root timed it
-    (``--reuse`` reads it)."""
+    on other code, None when the folder predates the record), with its training time: the run's own
+    (``_run_seconds``), else what this root timed (``--reuse`` reads it)."""
     from biroad._code import code_version
     from biroad.eval.rollout import evaluation_codes
 

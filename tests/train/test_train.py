@@ -71,9 +71,9 @@ def test_a_run_resumed_in_segments_keeps_its_training_time(tiny_store, tmp_path)
     seconds = [json.loads(x)["seconds"] for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert seconds == sorted(seconds) and seconds[-1] <= last["seconds"]  # counted on across the resume
     # a checkpoint from before runs kept their time: resumed, the run's time is unknown rather than undercounted
-    state = torch.load(ckpt / "train_state.pt", weights_only=True)
-    del state["seconds"]
-    torch.save(state, ckpt / "train_state.pt")
+    meta = json.loads((ckpt / "meta.json").read_text())
+    del meta["seconds"]
+    (ckpt / "meta.json").write_text(json.dumps(meta))
     train(cfg(tiny_store, run, steps=6), resume=True)
     assert "seconds" not in json.loads((run / "last.json").read_text())
 

@@ -21,7 +21,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -328,7 +328,7 @@ class Trainer:
         # the run's training seconds before this segment (``trained_seconds``); None: a run resumed from a checkpoint
         # written before checkpoints kept them, whose earlier segments' time is unknown
         self.seconds_before: float | None = 0.0
-        self._segment_t0: float | None = None
+        self._t0 = time.perf_counter()  # where the run's clock stands at zero (``fit`` sets it)
         if resume:
             self._resume()
         else:
@@ -443,7 +443,7 @@ class Trainer:
         if self.rank == 0:
             _note_resumed_code(self.run_dir / "config.json", self.step)
         self.best = state["best"]
-        self.seconds_before = state.get("seconds")
+        self.seconds_before = meta.get("seconds")
         rank = self.rank
         torch.set_rng_state(state["torch_rng"][rank] if state["torch_rng"].dim() > 1 else state["torch_rng"])
         self.gen.set_state(state["generator"][rank] if state["generator"].dim() > 1 else state["generator"])
@@ -494,10 +494,11 @@ class Trainer:
         """The run's training time so far, summed over its segments (a run resumed across sessions counts each once,
         up to the checkpoint it was resumed from: steps trained again after a kill count once); None where a segment
         before this one predates checkpoints that kept it."""
-        if self.seconds_before is None:
-            return None
-        now = time.perf_counter() - self._segment_t0 if self._segment_t0 is not None else 0.0
-        return self.seconds_before + now
+        return None if self.seconds_before is None else self._clock()
+
+    def _clock(self) -> float:
+        """Seconds on the run's clock: this segment's, counted on from the resumed checkpoint's (0 when unknown)."""
+        return time.perf_counter() - self._t0
 
     def checkpoint(self, metrics: dict[str, float]) -> Path | None:
         """Save the current step (rank 0; every rank's RNG states under DDP) and move the pointers: ``last``, and
@@ -519,7 +520,6 @@ class Trainer:
         }
         seconds = self.trained_seconds()
         timed = {} if seconds is None else {"seconds": round(seconds, 2)}
-        state.update(timed)
         meta = {"metrics": metrics, "train_config": self.cfg.to_json(), "method": self.method, **timed}
         path = save_checkpoint(self.run_dir, self.step, self.policy, ema=self.ema, train_state=state, meta=meta)
         set_pointer(self.run_dir, "last", path, step=self.step, **timed)
@@ -551,8 +551,8 @@ class Trainer:
         if cfg.compile:
             model = torch.compile(model)
         use_bf16 = cfg.bf16 if cfg.bf16 is not None else self.device.type == "cuda"
-        self._segment_t0 = time.perf_counter()
-        log = _Log(self.run_dir, rank, resume_step=self.step, seconds_before=self.seconds_before or 0.0)
+        self._t0 = time.perf_counter() - (self.seconds_before or 0.0)
+        log = _Log(self.run_dir, rank, resume_step=self.step, clock=self._clock)
         bar = None
         if rank == 0 and cfg.progress:
             bar = progress_bar(total=cfg.steps, initial=self.step, desc=f"train {self.method}", unit="it")
@@ -601,11 +601,10 @@ class Trainer:
 
 class _Log:
     """Scalars to TensorBoard (``<run>/tb``) and to ``<run>/metrics.jsonl`` (rank 0 only), each line with the run's
-    training ``seconds`` so far (counted on from ``seconds_before``, the resumed checkpoint's)."""
+    training ``seconds`` so far (``clock``: the trainer's, counted on from the resumed checkpoint's)."""
 
-    def __init__(self, run_dir: Path, rank: int, *, resume_step: int, seconds_before: float = 0.0) -> None:
-        self.path, self.writer = run_dir / "metrics.jsonl", None
-        self.t0 = time.perf_counter() - seconds_before
+    def __init__(self, run_dir: Path, rank: int, *, resume_step: int, clock: Callable[[], float]) -> None:
+        self.path, self.writer, self.clock = run_dir / "metrics.jsonl", None, clock
         if rank == 0:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -617,7 +616,7 @@ class _Log:
         for k, v in values.items():
             self.writer.add_scalar(k, v, step)
         with open(self.path, "a") as f:
-            f.write(json.dumps({"step": step, "seconds": round(time.perf_counter() - self.t0, 2), **values}) + "\n")
+            f.write(json.dumps({"step": step, "seconds": round(self.clock(), 2), **values}) + "\n")
 
     def close(self) -> None:
         if self.writer is not None:
