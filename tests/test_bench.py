@@ -327,6 +327,9 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     from biroad._code import code_commit
 
     assert prov["trained_commit"] == prov["commit"] == code_commit()  # trained and evaluated by this code
+    from biroad._code import platform_info
+
+    assert prov["platform"] == {"pool": [platform_info(with_torch=False)], "evaluation": [platform_info()]}
     committed = tmp_path / "committed.json"
     shutil.copy(part, committed)
     shutil.copytree(there / "tiny" / "data", here / "tiny" / "data")  # the same pool, as collected again
@@ -366,8 +369,13 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     for rec in raw["records"]:
         rec["meta"]["bench"]["pool"]["train"] = "0" * 64
     (tmp_path / "other_pool.json").write_text(json.dumps(raw))
-    with pytest.raises(ValueError, match=r"another pool \(train: '0000"):
+    with pytest.raises(ValueError, match=r"another pool \(train: '0000[^)]*\); it cannot"):  # same platform
         run_experiment(exp, here, reuse=[tmp_path / "other_pool.json"], **part_only)
+    for rec in raw["records"]:  # the pool collected on another platform: the error says where each was made
+        rec["meta"]["bench"]["platform"]["pool"] = [{**platform_info(), "simd": "AVX2"}]
+    (tmp_path / "other_platform.json").write_text(json.dumps(raw))
+    with pytest.raises(ValueError, match=rf"\(collected on AVX2, this one is {platform_info()['simd']}: a pool"):
+        run_experiment(exp, here, reuse=[tmp_path / "other_platform.json"], **part_only)
     for rec in raw["records"]:
         del rec["meta"]["bench"]
     (tmp_path / "legacy.json").write_text(json.dumps(raw))
@@ -383,8 +391,10 @@ def test_a_runs_provenance_names_each_change_of_code_once(tmp_path):
     ev.mkdir()
     legs = [{"step": 10, "commit": "a"}, {"step": 20, "commit": "b"}, {"step": 30, "commit": "b"}]
     (run / "config.json").write_text(json.dumps({"code": {"commit": "a", "resumed": legs}}))
-    (ev / "eval.json").write_text(json.dumps({"codes": ["b", "c"]}))
-    made = _bench_meta("main-flow", run, ev, {}, {})
+    (ev / "eval.json").write_text(json.dumps({"codes": ["b", "c"], "platforms": [{"simd": "AVX2"}]}))
+    made = _bench_meta("main-flow", run, ev, {}, {}, [{"simd": "AVX512_SKX"}])
     assert made["trained_commit"] == "a, resumed at step 20 on b" and made["commit"] == "b + c"
+    assert made["platform"] == {"pool": [{"simd": "AVX512_SKX"}], "evaluation": [{"simd": "AVX2"}]}
     (ev / "eval.json").write_text("{}")  # a folder older than the record: not guessed
-    assert _bench_meta("main-flow", run, ev, {}, {})["commit"] is None
+    older = _bench_meta("main-flow", run, ev, {}, {})
+    assert older["commit"] is None and older["platform"] == {"pool": None, "evaluation": None}

@@ -347,15 +347,21 @@ def _run_seconds(run_dir: Path) -> float | None:
 
 
 def _bench_meta(
-    experiment: str, run_dir: Path, eval_dir: Path, prov: dict[str, Any], spent: dict[str, float]
+    experiment: str,
+    run_dir: Path,
+    eval_dir: Path,
+    prov: dict[str, Any],
+    spent: dict[str, float],
+    pool_platforms: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """A record's ``meta["bench"]``: which run of which experiment it is and what the run was made from (the pool's
     digest, its settings), the code that trained it (its config.json's, None before runs recorded it; a resumed run
     as ``A, resumed at step N on B``) and the code that played its evaluation's episodes (``A + B`` when resumed
     on other code, None when the folder predates the record), with its training time: the run's own
-    (``_run_seconds``), else what this root timed (``--reuse`` reads it)."""
+    (``_run_seconds``), else what this root timed (``--reuse`` reads it), and the platforms that collected the
+    training pool and played the evaluation (``biroad._code.platform_info``; a pool's digest is one platform's)."""
     from biroad._code import code_version
-    from biroad.eval.rollout import evaluation_codes
+    from biroad.eval.rollout import evaluation_codes, evaluation_platforms
 
     seconds = _run_seconds(run_dir)
     if seconds is None:  # a run whose checkpoints predate keeping it: this root's timings (a killed segment is lost)
@@ -375,6 +381,7 @@ def _bench_meta(
         "commit": " + ".join(str(c) for c in codes) if codes else None,
         "biroad_version": code_version()["biroad_version"],
         "train_seconds": round(seconds, 1) if seconds is not None else None,
+        "platform": {"pool": pool_platforms or None, "evaluation": evaluation_platforms(eval_dir) or None},
     }
 
 
@@ -403,6 +410,7 @@ def _reusable(
     """The committed records that stand for run ``run`` (``--reuse``): None when no file holds it; a ValueError, with
     what differs and the way out, when one does but they were made on another pool, with other settings or on other
     held-out episodes (training it here instead would be a surprise hour of compute)."""
+    from biroad._code import platform_info
     from biroad.data import eval_episodes
     from biroad.roles import ROLE_CONFIGS
 
@@ -434,8 +442,16 @@ def _reusable(
             )
             if keys:
                 diff = "; ".join(f"{k}: {theirs.get(k)!r} there, {ours.get(k)!r} here" for k in keys[:6])
+                made_on = ((prov.get("platform") or {}).get("pool") or [{}])[-1].get("simd")
+                here_on = platform_info()["simd"]
+                hint = ""
+                if key == "pool" and made_on != here_on:  # the same collection elsewhere: other last bits
+                    hint = (
+                        f" (collected on {made_on or 'a machine it does not record'}, this one is {here_on}: a pool "
+                        "collected again on another platform differs in its floating point's last bits)"
+                    )
                 raise ValueError(
-                    f"--reuse {files[0]}: {where} was made with {what} ({diff}); it cannot stand for this "
+                    f"--reuse {files[0]}: {where} was made with {what} ({diff}){hint}; it cannot stand for this "
                     "run: leave the file out to train the run here, or run the experiment as that file's was"
                 )
     have = {(r.task, r.role_config): r for r in recs}
@@ -616,7 +632,7 @@ def run_experiment(
     taken from them, neither trained nor evaluated here, only where the pool's digest, the settings and the
     held-out episodes agree (else a ValueError says what differs). A run trained under ``root`` comes first."""
     from biroad._io import atomic_write_text
-    from biroad.data import CollectConfig, StoreError, collect, store_digest, store_path
+    from biroad.data import CollectConfig, StoreError, collect, open_dataset, store_digest, store_path
     from biroad.eval.paired import paired_against_bases, paired_table
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.rollout import EvalConfig, evaluate
@@ -662,6 +678,7 @@ def run_experiment(
             "another results folder (--root NEW); the runs and results already under this one stay as they are"
         ) from err
     pool_digest = {split: store_digest(store_path(data, split)) for split in ("train", "val")}
+    pool_platforms = open_dataset(store_path(data, "train"), check_values=False).attrs.get("platforms")
     found = _load_reuse(reuse)
     plans = []  # (label, key, composition, seed, run folder, training config, eval folder, eval tasks)
     # a composition's methods of one seed next to each other: trained side by side, they share the machine alike
@@ -754,7 +771,7 @@ def run_experiment(
             str(run_dir), str(eval_dir), eval_tasks, n_eval, method=label, composition=comp, train_seed=seed, **where_to
         )
         res = timed(f"eval/{key}", lambda ecfg=ecfg: evaluate(ecfg))
-        made = _bench_meta(name, run_dir, eval_dir, provenance[key], spent)  # once a run: its config.json read once
+        made = _bench_meta(name, run_dir, eval_dir, provenance[key], spent, pool_platforms)  # config.json read once
         for rec in res.records:
             add(rec, {**rec.meta, "bench": made})
     # a part's tables (of some methods, compositions or families) beside the whole's, never over them

@@ -177,6 +177,35 @@ def test_a_store_digest_is_its_content_and_is_kept_until_the_store_changes(pool,
     assert store_digest(copy) != digest
 
 
+def test_a_store_records_the_platforms_that_collected_it(pool, tmp_path, monkeypatch):
+    """The same seeds give the same store on one platform; where it was made is recorded beside the content (a
+    resume elsewhere adds its platform) and is not part of the digest."""
+    import shutil
+
+    from biroad._code import platform_info
+    from biroad.data import DemoStore, open_dataset, store_digest
+
+    train = store_path(pool, "train")
+    here = platform_info(with_torch=False)  # a pool is simulation alone: torch in the process or not, one platform
+    assert open_dataset(train).attrs["platforms"] == [here] and here["simd"] and here["numpy"] and "torch" not in here
+    copy = tmp_path / "copy" / "train.zarr"
+    shutil.copytree(train, copy)
+    elsewhere = {**here, "simd": "AVX2"}
+    monkeypatch.setattr("biroad._code.platform_info", lambda with_torch=True: elsewhere)
+    settings = open_dataset(copy).settings
+    store = DemoStore.create_or_open(copy, settings, {})  # opened to append on another machine
+    assert open_dataset(copy).attrs["platforms"] == [here]  # nothing collected there (a finished pool): not listed
+    for seed in (10**6, 10**6 + 1):  # two episodes there: listed once
+        store.record_failure(task_id=0, role_config=0, seed=seed, reason="test")
+    assert open_dataset(copy).attrs["platforms"] == [here, elsewhere]
+    import zarr
+
+    other = tmp_path / "other" / "train.zarr"  # the same content, recorded as made elsewhere: the same digest
+    shutil.copytree(train, other)
+    zarr.open_group(str(other), mode="r+").attrs["platforms"] = [elsewhere]
+    assert store_digest(other) == store_digest(train)
+
+
 @pytest.mark.slow
 def test_growing_a_collection_equals_collecting_at_once(pool, tmp_path):
     out = tmp_path / "grow"

@@ -36,6 +36,9 @@ def test_evaluation_records_resumes_and_writes_results(run, tmp_path, monkeypatc
     from biroad._code import code_commit
 
     assert ro.evaluation_codes(out) == [code_commit()]  # the code that played the episodes
+    from biroad._code import platform_info
+
+    assert ro.evaluation_platforms(out) == [platform_info()]  # and the machine (the driver's)
 
     # an interruption: the last record was cut off mid-write; only that episode is redone
     lines = (out / "episodes.jsonl").read_text().splitlines()
@@ -46,6 +49,7 @@ def test_evaluation_records_resumes_and_writes_results(run, tmp_path, monkeypatc
     monkeypatch.setattr("biroad._code.code_commit", lambda: "other")  # resumed on other code: both listed
     evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=2, progress=False))
     assert len(calls) == 1 and ro.evaluation_codes(out) == [code_commit(), "other"]
+    assert ro.evaluation_platforms(out) == [platform_info()]  # the same machine: listed once
     evaluate(EvalConfig(checkpoint=str(run), out=str(out), episodes=2, progress=False))  # nothing to play
     assert len(calls) == 1 and ro.evaluation_codes(out) == [code_commit(), "other"]
     again = read_records(out / "episodes.jsonl")

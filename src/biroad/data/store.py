@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from biroad._code import note_platform
+
 SCHEMA_VERSION = 1
 MANIFEST = "manifest"  # child group whose attributes hold the manifest
 STORE_FORMAT = "biroad-demos"
@@ -206,6 +208,7 @@ class DemoStore:
             "schema_version": SCHEMA_VERSION,
             "biroad_version": __version__,
             "settings": settings.to_json(),
+            "platforms": note_platform(None, with_torch=False),  # where it was collected (biroad._code.platform_info)
             **dict(meta),
         }
         group.attrs.update(attrs)
@@ -226,6 +229,9 @@ class DemoStore:
 
     def _commit(self) -> None:
         self.group[MANIFEST].attrs.put(self.manifest.to_json())
+        platforms = note_platform(self.attrs.get("platforms"), with_torch=False)
+        if platforms != self.attrs.get("platforms"):  # collected into on another machine too: both are kept
+            self.group.attrs["platforms"] = self.attrs["platforms"] = platforms
 
     def append_episode(self, rows: Mapping[str, np.ndarray], *, task_id: int, role_config: int, seed: int) -> None:
         """Write one episode's rows (arrays with a leading row axis) and commit it."""

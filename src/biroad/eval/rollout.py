@@ -354,21 +354,35 @@ def _claim(out: Path, info: dict[str, Any], cfg: EvalConfig) -> None:
 
 
 def _note_code(out: Path) -> None:
-    """Add this process's commit to ``out/eval.json``'s ``codes``: the code that played episodes here (a folder
-    resumed on other code lists each; one older than this record has none, and that is not guessed)."""
-    from biroad._code import code_commit
+    """Add this process's commit to ``out/eval.json``'s ``codes`` and its platform to ``platforms``
+    (``biroad._code.platform_info``): the code and the machine that played episodes here (a folder resumed on other
+    code or elsewhere lists each; one older than these records has none, and that is not guessed). With the Ray
+    backend the platform is the driver's; its actors' are not recorded."""
+    from biroad._code import code_commit, note_platform
 
     path, code = out / SETUP_FILE, code_commit()
     setup = json.loads(path.read_text())
     codes = list(setup.get("codes") or [])
-    if codes[-1:] != [code]:
-        atomic_write_text(path, json.dumps({**setup, "codes": [*codes, code]}, indent=2) + "\n")
+    noted = {
+        **setup,
+        "codes": codes if codes[-1:] == [code] else [*codes, code],
+        "platforms": note_platform(setup.get("platforms")),
+    }
+    if noted != setup:
+        atomic_write_text(path, json.dumps(noted, indent=2) + "\n")
 
 
 def evaluation_codes(out: str | Path) -> list[str | None]:
     """The commits whose code played the episodes of an evaluation folder, in order (empty when not recorded)."""
     path = Path(out) / SETUP_FILE
     return list(json.loads(path.read_text()).get("codes") or []) if path.is_file() else []
+
+
+def evaluation_platforms(out: str | Path) -> list[dict[str, Any]]:
+    """The platforms (``biroad._code.platform_info``) that played the episodes of an evaluation folder, in order
+    (empty when not recorded)."""
+    path = Path(out) / SETUP_FILE
+    return list(json.loads(path.read_text()).get("platforms") or []) if path.is_file() else []
 
 
 def evaluate(cfg: EvalConfig) -> Results:
