@@ -236,5 +236,9 @@ def test_provenance_names_the_pool_and_each_runs_code_resumes_included():
         res.add(method, "50_50", "handover", "base", outcomes=[True], train_seed=0,
                 meta={"bench": {"pool": {"train": "c" * 64}, "trained_commit": trained}})  # fmt: skip
     text = provenance(res)
-    assert f"training pool {'c' * 12}" in text
+    assert f"training pool {'c' * 12};" in text  # where it was collected: not recorded in these records
+    res.add(L.flow, "95_5", "handover", "base", outcomes=[True], train_seed=0,
+            meta={"bench": {"pool": {"train": "d" * 64}, "trained_commit": b,
+                            "platform": {"pool": [{"simd": "AVX512_SKX"}], "evaluation": None}}})  # fmt: skip
+    assert f"training pool {'c' * 12}, {'d' * 12} (AVX512_SKX);" in provenance(res)
     assert f"trained at {'a' * 12}, {'a' * 12}, resumed at step 1000 on {'b' * 12}" in text

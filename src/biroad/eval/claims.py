@@ -346,9 +346,18 @@ def _short_commits(text: str) -> str:
     return re.sub(r"\b([0-9a-f]{12})[0-9a-f]{28}\b", r"\1", text)
 
 
+def _pool_label(bench: Mapping[str, Any]) -> str:
+    """A record's training pool: its digest's first 12 digits, with numpy's SIMD level of the machine that collected
+    it where the record says (``meta.bench.platform``: a pool collected again elsewhere has another digest)."""
+    digest = str((bench.get("pool") or {}).get("train", "?"))[:12]
+    made_on = ((bench.get("platform") or {}).get("pool") or [{}])[-1].get("simd")
+    return f"{digest} ({made_on})" if made_on else digest
+
+
 def provenance(results: Results) -> str:
-    """One line on where a results file's numbers come from: its methods, training seeds, and the pool digests and
-    commits its records carry (``meta.bench``, written by ``biroad bench``), or that it carries none."""
+    """One line on where a results file's numbers come from: its methods, training seeds, and the pool digests (with
+    where they were collected) and commits its records carry (``meta.bench``, written by ``biroad bench``), or that
+    it carries none."""
     seeds = sorted({r.train_seed for r in results.records})
     benches = [r.meta.get("bench") for r in results.records if isinstance(r.meta.get("bench"), Mapping)]
     text = (
@@ -356,7 +365,7 @@ def provenance(results: Results) -> str:
     )
     if not benches:
         return text + "; pool and commit not recorded (written before `biroad bench` recorded them)"
-    pools = sorted({str(b.get("pool", {}).get("train", "?"))[:12] for b in benches})
+    pools = sorted({_pool_label(b) for b in benches})
     trained = sorted({_short_commits(str(b.get("trained_commit") or "?")) for b in benches})
     unrecorded = len(results.records) - len(benches)
     return f"{text}; training pool {', '.join(pools)}; trained at {', '.join(trained)}" + (
