@@ -39,6 +39,20 @@ def test_report_prints_and_writes(tmp_path, capsys):
     assert r"\toprule" in capsys.readouterr().out
 
 
+def test_report_says_when_its_parts_come_from_different_pools(tmp_path, capsys):
+    whole = paper_results(outcomes=True)
+    paths = []
+    for i, comp in enumerate(whole.compositions()):
+        part = type(whole)([r for r in whole.records if r.composition == comp])
+        for rec in part.records:
+            rec.meta["bench"] = {"pool": {"train": str(i) * 64}}  # collected apart
+        paths.append(part.save(tmp_path / f"part_{comp}.json"))
+    assert main(["report", *map(str, paths)]) == 0
+    assert f"note: these records come from 2 training pools ({'0' * 12}, {'1' * 12})" in capsys.readouterr().err
+    assert main(["report", str(paths[0])]) == 0
+    assert "note:" not in capsys.readouterr().err  # one pool: nothing to say
+
+
 def test_report_errors_are_clear(tmp_path, capsys):
     assert main(["report", str(tmp_path / "missing.json")]) == 2
     assert "no results file" in capsys.readouterr().err

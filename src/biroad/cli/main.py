@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 from biroad import __version__
 
@@ -25,6 +26,11 @@ def _arg_default(fn, name: str):
     return inspect.signature(fn).parameters[name].default
 
 
+def _bench_records(results: Any) -> list[dict[str, Any]]:
+    """The ``meta.bench`` provenance of each record that has one (written by ``biroad bench``)."""
+    return [r.meta["bench"] for r in results.records if isinstance(r.meta.get("bench"), dict)]
+
+
 def _report(args: argparse.Namespace) -> int:
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.results import Results
@@ -32,6 +38,14 @@ def _report(args: argparse.Namespace) -> int:
     results = Results.load_all(args.results)
     if len(results) == 0:
         raise ValueError(f"{' '.join(args.results)} holds no records; nothing to render")
+    pools = sorted({str(b["pool"].get("train"))[:12] for b in _bench_records(results) if b.get("pool")})
+    if len(pools) > 1:  # parts of one study made on pools collected apart (another machine, another session)
+        print(
+            f"note: these records come from {len(pools)} training pools ({', '.join(pools)}): a paired difference "
+            "pairs two models of one training seed on one pool's held-out episodes, and the spread over training "
+            "seeds includes the pools'",
+            file=sys.stderr,
+        )
     show_ci = not args.no_ci
     print(summary_table(results, fmt=args.format, show_ci=show_ci))
     print(per_task_table(results, fmt=args.format))
