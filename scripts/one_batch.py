@@ -9,15 +9,51 @@ bias. The optimiser, schedule and preset are the trainer's (``TrainConfig``); ``
         --tasks handover --steps 300 --set aug_translation=0 aug_yaw=0
 
 It writes a scratch run folder (``--out``, default a temporary one) and prints a JSON line every ``--every`` steps.
+
+``--target-entropy DRAWS`` (a policy with a voxel heat map and an SE(3) augmentation: PerAct2) first prints what the
+translation cross-entropy could reach on this batch without reading the scene, from the augmentation alone (no
+model): over DRAWS draws of it, the entropy of where the moved targets fall (``scene_blind``: one heat map for every
+sample) and its mean per sample and arm (``per_sample``: a heat map that knows the sample, not the draw), beside
+the uniform heat map's ``ln G^3``. ``--steps 0`` prints only that.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import tempfile
 import time
 from pathlib import Path
+
+
+def _entropy(counts) -> float:
+    p = counts[counts > 0] / counts.sum()
+    return float(-(p * p.log()).sum())
+
+
+def target_entropy(policy, batch, draws: int, seed: int) -> dict[str, float]:
+    """The cross-entropies a heat map could reach on ``batch`` without reading the scene (see the module docstring)."""
+    import torch
+
+    if not (hasattr(policy, "_augment") and hasattr(policy, "voxel_of")):
+        raise SystemExit(f"--target-entropy: {type(policy).__name__} has no voxel heat map under an augmentation")
+    target = batch["action"][:, 0].float()  # (B, 2, 8)
+    points, _, proprio = policy._inputs(batch)
+    cells = policy.config.grid**3
+    gen = torch.Generator().manual_seed(seed)
+    hits = torch.zeros(target.shape[0] * 2, cells)
+    for _ in range(draws):
+        _, _, moved = policy._augment(points[:, :1], proprio, target[:, None], gen)
+        voxels = policy.voxel_of(moved[:, 0, :, :3]).flatten()  # (B * 2,)
+        hits[torch.arange(voxels.numel()), voxels] += 1
+    per_sample = sum(_entropy(row) for row in hits) / hits.shape[0]
+    return {
+        "draws": draws,
+        "uniform": round(math.log(cells), 4),
+        "scene_blind": round(_entropy(hits.sum(0)), 4),
+        "per_sample": round(per_sample, 4),
+    }
 
 
 def main() -> None:
@@ -35,6 +71,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="policy config overrides")
     p.add_argument("--out", default=None, help="scratch run folder (default: a temporary one); must not hold a run")
+    p.add_argument("--target-entropy", type=int, default=0, metavar="DRAWS", help="first print the heat map's bounds")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         cfg = TrainConfig(
@@ -52,6 +89,9 @@ def main() -> None:
         trainer = Trainer(cfg)
         try:
             batch = next(trainer.batches())
+            if args.target_entropy:
+                bounds = target_entropy(trainer.policy, batch, args.target_entropy, args.seed)
+                print(json.dumps({"target_entropy": bounds}))
             trainer.policy.train()
             t0 = time.perf_counter()
             for step in range(1, args.steps + 1):

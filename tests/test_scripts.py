@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from biroad.data import store_path
 
@@ -38,6 +41,22 @@ def test_one_batch_fits_the_batch_it_sees_again_and_again(tiny_store):
     rows = [json.loads(line) for line in out.splitlines()]
     assert [r["step"] for r in rows] == [1, 20, 40]
     assert rows[-1]["loss"] < rows[0]["loss"]  # the same batch: the loss falls
+
+
+def test_one_batch_bounds_a_heat_maps_cross_entropy_under_its_augmentation(tiny_store):
+    def bounds(*extra: str) -> dict:
+        out = subprocess.run(
+            [sys.executable, str(SCRIPTS / "one_batch.py"), "--data", str(store_path(tiny_store, "train")),
+             "--policy", "peract2", "--preset", "debug", "--composition", "3_3", "--steps", "0",
+             "--target-entropy", "30", *extra],
+            capture_output=True, text=True, check=True, timeout=600,
+        ).stdout  # fmt: skip
+        return json.loads(out.splitlines()[0])["target_entropy"]
+
+    moved, still = bounds(), bounds("--set", "aug_translation=0", "aug_yaw=0")
+    assert moved["uniform"] == still["uniform"] == pytest.approx(math.log(8**3), abs=1e-4)
+    assert 0 <= moved["per_sample"] <= moved["scene_blind"] <= moved["uniform"]
+    assert still["per_sample"] == 0 and still["scene_blind"] < moved["scene_blind"]  # unmoved: one voxel a target
 
 
 def test_swap_follow_compares_each_slot_with_both_arms_targets(tiny_run, tiny_store, tmp_path):
