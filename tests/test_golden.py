@@ -7,9 +7,10 @@ episodes per configuration (``closed_loop_drift``). This test wrote ``tests/gold
 (``BIROAD_WRITE_GOLDEN=1 pytest tests/test_golden.py``); write it anew only for a change that is meant to
 move the numbers, and say so in the commit.
 
-Floating-point results are only bit-identical on the same PyTorch build and CPU instruction set; the file
-records both, and on another platform the test is skipped with the reason (it cannot tell a refactor's change
-from the platform's there).
+Floating-point results are only bit-identical on the same PyTorch build, CPU instruction set and CPU model (two
+AVX-512 machines of the same PyTorch build, one an AMD EPYC, trained the same code to other weights: measured), and
+with numpy at the same SIMD level (the simulator's episodes); the file records them, and on another platform the test is skipped with the
+reason (it cannot tell a refactor's change from the platform's there).
 """
 
 from __future__ import annotations
@@ -26,8 +27,16 @@ from safetensors.torch import load_file
 GOLDEN = Path(__file__).parent / "golden" / "flow_actor_debug.json"
 
 
-def _platform() -> dict[str, str]:
-    return {"torch": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability()}
+def _platform() -> dict[str, str | None]:
+    from biroad._code import platform_info
+
+    info = platform_info()
+    return {
+        "torch": torch.__version__,
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "cpu": info["cpu"],
+        "numpy_simd": info["simd"],
+    }
 
 
 def _weights_digest(path: Path) -> str:

@@ -47,12 +47,12 @@ _SIMD_LEVELS = ("AVX512_SKX", "AVX512F", "AVX2", "SSE42", "SVE", "ASIMD", "NEON"
 
 
 def platform_info(*, with_torch: bool = True) -> dict[str, str | None]:
-    """What a simulation's or a model's arithmetic depends on besides the code: the CPU architecture, the SIMD level
-    numpy dispatches to, the versions of Python, numpy and MuJoCo, and (``with_torch``), where this process has
-    imported torch, its version and CPU capability. The same seed gives the same episode, pool and result on one
-    platform; a pool collected again on another (an AVX-512 machine after an AVX2 one, say) can differ, and its
-    digest says so. Imports nothing heavy that the process has not imported (the simulator's processes have no
-    torch)."""
+    """What a simulation's or a model's arithmetic depends on besides the code: the CPU architecture and model, the
+    SIMD level numpy dispatches to, the versions of Python, numpy and MuJoCo, and (``with_torch``), where this
+    process has imported torch, its version and CPU capability. The same seed gives the same episode, pool and
+    result on one platform; a pool collected again on another (an AVX-512 machine after an AVX2 one, say) can
+    differ, and its digest says so. Imports nothing heavy that the process has not imported (the simulator's
+    processes have no torch)."""
     info = dict(_platform_base())
     torch = sys.modules.get("torch") if with_torch else None
     if torch is not None:
@@ -71,6 +71,7 @@ def _platform_base() -> dict[str, str | None]:
         from numpy.core._multiarray_umath import __cpu_features__ as features
     info: dict[str, str | None] = {
         "machine": platform.machine(),
+        "cpu": _cpu_model(),
         "simd": next((level for level in _SIMD_LEVELS if features.get(level)), None),
         "python": platform.python_version(),
         "numpy": np.__version__,
@@ -82,6 +83,18 @@ def _platform_base() -> dict[str, str | None]:
     except ImportError:
         info["mujoco"] = None
     return info
+
+
+def _cpu_model() -> str | None:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform.processor()``): libraries such as MKL take
+    other code paths on another vendor's CPU at the same instruction set."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip() or None
+    except OSError:
+        pass
+    return platform.processor() or None
 
 
 def note_platform(platforms: list | None, *, with_torch: bool = True) -> list[dict[str, str | None]]:
