@@ -9,8 +9,8 @@ move the numbers, and say so in the commit.
 
 Floating-point results are only bit-identical on the same PyTorch build, CPU instruction set and CPU model (two
 AVX-512 machines of the same PyTorch build, one an AMD EPYC, trained the same code to other weights: measured), and
-with numpy at the same SIMD level (the simulator's episodes); the file records them, and on another platform the test is skipped with the
-reason (it cannot tell a refactor's change from the platform's there).
+with numpy at the same SIMD level (the simulator's episodes); the file records them, and on another platform the
+test is skipped with the reason (it cannot tell a refactor's change from the platform's there).
 """
 
 from __future__ import annotations
