@@ -412,6 +412,7 @@ def _reusable(
     held-out episodes (training it here instead would be a surprise hour of compute)."""
     from biroad._code import platform_info
     from biroad.data import eval_episodes
+    from biroad.eval.results import pool_simd
     from biroad.roles import ROLE_CONFIGS
 
     hits = found.get((label, comp, seed, run), [])
@@ -442,7 +443,7 @@ def _reusable(
             )
             if keys:
                 diff = "; ".join(f"{k}: {theirs.get(k)!r} there, {ours.get(k)!r} here" for k in keys[:6])
-                made_on = ((prov.get("platform") or {}).get("pool") or [{}])[-1].get("simd")
+                made_on = pool_simd(prov)
                 here_on = platform_info()["simd"]
                 hint = ""
                 if key == "pool" and made_on != here_on:  # the same collection elsewhere: other last bits

@@ -41,7 +41,7 @@ import numpy as np
 
 from biroad.eval.metrics import METRIC_LABELS, Interval
 from biroad.eval.paired import Term, contrast
-from biroad.eval.results import Results, composition_label
+from biroad.eval.results import Results, composition_label, pool_simd
 
 __all__ = [
     "CLAIMS",
@@ -350,7 +350,7 @@ def _pool_label(bench: Mapping[str, Any]) -> str:
     """A record's training pool: its digest's first 12 digits, with numpy's SIMD level of the machine that collected
     it where the record says (``meta.bench.platform``: a pool collected again elsewhere has another digest)."""
     digest = str((bench.get("pool") or {}).get("train", "?"))[:12]
-    made_on = ((bench.get("platform") or {}).get("pool") or [{}])[-1].get("simd")
+    made_on = pool_simd(bench)
     return f"{digest} ({made_on})" if made_on else digest
 
 

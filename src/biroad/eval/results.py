@@ -71,6 +71,12 @@ def composition_label(composition: str) -> str:
     return composition.replace("_", ":") if re.fullmatch(r"\d+_\d+", composition) else composition
 
 
+def pool_simd(bench: Mapping[str, Any]) -> str | None:
+    """numpy's SIMD level of the machine that last collected into a record's training pool (``meta.bench.platform``,
+    ``biroad._code.platform_info``); None where the record predates it."""
+    return ((bench.get("platform") or {}).get("pool") or [{}])[-1].get("simd")
+
+
 def task_label(task: str) -> str:
     """``"put_item_in_drawer"`` -> ``"Put item in drawer"`` (the paper's column names)."""
     words = task.replace("_", " ").strip()
