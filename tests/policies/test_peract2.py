@@ -126,3 +126,24 @@ def test_peract2_learns_a_batch():
     policy.eval()
     pred = policy.predict(batch)[:, 0]
     assert torch.equal(pred[..., 7], batch["action"][:, 0, :, 7])  # the gripper states it was taught
+
+
+def test_a_smoothed_heat_map_target_peaks_at_the_target_and_narrows_to_one_hot():
+    import torch.nn.functional as F
+
+    logits = torch.randn(3, 12**3, generator=torch.Generator().manual_seed(0))
+    narrow, wide = (_policy(grid=12, patch=3, heatmap_sigma=s) for s in (0.05, 2.0))
+    voxel = wide.flat_of(torch.tensor([[0, 0, 0], [5, 6, 7], [11, 3, 2]]))
+    torch.testing.assert_close(narrow._smoothed_ce(logits, voxel), F.cross_entropy(logits, voxel))  # PerAct's one-hot
+    # the smoothed loss is lowest for logits that are the Gaussian's own log-probabilities, peaked at the target
+    peaked = torch.zeros(3, 12**3)
+    peaked[torch.arange(3), voxel] = 10.0
+    cells = wide.cell_of(torch.arange(12**3)).float()
+    gauss = -(cells[None] - wide.cell_of(voxel).float()[:, None]).square().sum(-1) / 8.0
+    assert wide._smoothed_ce(gauss, voxel) < wide._smoothed_ce(peaked, voxel)
+    assert wide._smoothed_ce(gauss, voxel) < wide._smoothed_ce(gauss.roll(1, dims=0), voxel)  # others' targets
+    wide.train()
+    _, info = wide.compute_loss({**synthetic_batch(wide, b=2), "generator": torch.Generator().manual_seed(0)})
+    assert info["loss/translation_nll"] > 0 and info["loss/translation"] > 0  # both logged: nll is comparable
+    with pytest.raises(ValueError, match="heatmap_sigma"):
+        make_policy("peract2", "debug", heatmap_sigma=-1.0)

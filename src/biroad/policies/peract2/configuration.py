@@ -39,6 +39,10 @@ class PerAct2Config:
     # the heads: per arm a heat-map over the voxels (translation), rotation bins per Euler angle, the gripper
     rotation_bins: int = 72  # 5 degrees (PerAct)
     head_dim: int = 256
+    # the heat-map's target: 0 is PerAct's one-hot voxel; > 0 a Gaussian over the voxel centres around the target,
+    # its standard deviation in voxels (RVT's smoothed heat maps), so that voxels near the target are not pushed
+    # down as hard as far ones
+    heatmap_sigma: float = 0.0
 
     # SE(3) augmentation while training (PerAct): the scene, the proprioception and the targets moved together by
     # a translation of up to ``aug_translation`` (m, per axis) and a turn of up to ``aug_yaw`` (degrees) about the
@@ -57,6 +61,8 @@ class PerAct2Config:
             raise ValueError(f"latents ({self.latents}) must be even: one half per arm")
         if self.latent_dim % self.heads or self.input_dim % self.heads:
             raise ValueError(f"latent_dim and input_dim must be multiples of heads ({self.heads})")
+        if self.heatmap_sigma < 0:
+            raise ValueError(f"heatmap_sigma is a standard deviation in voxels (0: one-hot), got {self.heatmap_sigma}")
         if self.image_size % self.pcd_stride:
             raise ValueError(f"image_size {self.image_size} must be divisible by pcd_stride {self.pcd_stride}")
 

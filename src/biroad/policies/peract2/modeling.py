@@ -282,12 +282,24 @@ class PerAct2(WorkspaceBounds, Policy):
             target = moved[:, 0]
         heat, rest = self.forward_heads(batch, points, colours, proprio)
         nb = cfg.rotation_bins
-        trans = F.cross_entropy(heat.flatten(0, 1), self.voxel_of(target[..., :3]).flatten())
+        voxel = self.voxel_of(target[..., :3]).flatten()
+        nll = F.cross_entropy(heat.flatten(0, 1), voxel)
+        trans = self._smoothed_ce(heat.flatten(0, 1), voxel) if cfg.heatmap_sigma > 0 else nll
         rot_logits = rest[..., : 3 * nb].unflatten(-1, (3, nb))  # (B, 2, 3, bins)
         rot = F.cross_entropy(rot_logits.flatten(0, 2), euler_bins(target[..., 3:7], nb).flatten())
         grip = F.cross_entropy(rest[..., 3 * nb :].flatten(0, 1), (target[..., 7] > 0.5).long().flatten())
         info = {"loss/translation": trans.item(), "loss/rotation": rot.item(), "loss/gripper": grip.item()}
+        if cfg.heatmap_sigma > 0:
+            info["loss/translation_nll"] = nll.item()  # the one-hot cross-entropy, comparable across sigmas
         return trans + rot + grip, info
+
+    def _smoothed_ce(self, logits: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
+        """Cross-entropy of heat-map logits ``(N, G^3)`` against a Gaussian (``heatmap_sigma`` voxels) around each
+        target voxel ``(N,)``, normalised over the grid."""
+        cells = self.cell_of(torch.arange(logits.shape[-1], device=logits.device)).float()  # (G^3, 3)
+        d2 = (cells[None] - self.cell_of(voxel).float()[:, None]).square().sum(-1)  # (N, G^3)
+        soft = torch.softmax(-d2 / (2 * self.config.heatmap_sigma**2), dim=-1)
+        return -(soft * F.log_softmax(logits, dim=-1)).sum(-1).mean()
 
     @torch.no_grad()
     def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
