@@ -117,6 +117,9 @@ PRESETS = {
             "head_dim": 128,
             "aug_translation": 0.05,  # the suite's workspace is a table's end, smaller than RLBench's
             "aug_yaw": 15.0,
+            # a Gaussian heat-map target: at 750 steps a family the handover's validation error 21.0 -> 6.1 cm and
+            # the two arms' heat maps apart (docs/results/baselines.md)
+            "heatmap_sigma": 2.0,
         }
     ),
     "paper": _preset({}),
