@@ -109,6 +109,9 @@ class PerAct2(WorkspaceBounds, Policy):
         half = cfg.latents // 2
         arm = torch.arange(cfg.latents) // half
         self.register_buffer("within_mask", arm[:, None] != arm[None, :], persistent=False)  # True: blocked
+        # every voxel's integer coordinates (G^3, 3), as floats, in the flat order: the grid's index channel and the
+        # Gaussian targets read them
+        self.register_buffer("voxel_cells", self.cell_of(torch.arange(cfg.grid**3)).float(), persistent=False)
         self.init_workspace()
 
     # -- the voxel grid ---------------------------------------------------------------------------------------
@@ -135,7 +138,7 @@ class PerAct2(WorkspaceBounds, Policy):
         sums = feats.new_zeros(b, g**3 + 1, 7).scatter_add_(1, flat[..., None].expand(-1, -1, 7), feats)[:, : g**3]
         count = sums[..., 6:7]
         mean = sums[..., :6] / count.clamp(min=1.0)
-        index = (self.cell_of(torch.arange(g**3, device=points.device)).float() + 0.5) / g * 2 - 1  # (G^3, 3)
+        index = (self.voxel_cells + 0.5) / g * 2 - 1  # (G^3, 3)
         return torch.cat([mean, (count > 0).float(), index.expand(b, -1, -1)], dim=-1)  # (B, G^3, 10)
 
     # Voxels are numbered patch by patch (patches in x, y, z order, then the voxels inside a patch in x, y, z
@@ -296,8 +299,7 @@ class PerAct2(WorkspaceBounds, Policy):
     def _smoothed_ce(self, logits: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
         """Cross-entropy of heat-map logits ``(N, G^3)`` against a Gaussian (``heatmap_sigma`` voxels) around each
         target voxel ``(N,)``, normalised over the grid."""
-        cells = self.cell_of(torch.arange(logits.shape[-1], device=logits.device)).float()  # (G^3, 3)
-        d2 = (cells[None] - self.cell_of(voxel).float()[:, None]).square().sum(-1)  # (N, G^3)
+        d2 = (self.voxel_cells[None] - self.voxel_cells[voxel][:, None]).square().sum(-1)  # (N, G^3)
         soft = torch.softmax(-d2 / (2 * self.config.heatmap_sigma**2), dim=-1)
         return -(soft * F.log_softmax(logits, dim=-1)).sum(-1).mean()
 
