@@ -106,3 +106,42 @@ def test_ship_pretrained_records_each_runs_commit(tiny_run, tiny_store, tmp_path
     models = json.loads((tmp_path / "set" / "manifest.json").read_text())["models"]
     assert {k: v["commit"] for k, v in models.items()} == {"a-3_3": "abc", "b-3_3": "def, resumed on 123"}
     assert models["a-3_3"]["full_run"] == {"handover": {"base": [1, 2]}}
+
+
+def test_first_move_tells_an_arm_that_stays_from_one_that_sets_off(tiny_run, tiny_store, tmp_path, monkeypatch):
+    sys.path.insert(0, str(SCRIPTS))
+    try:
+        import first_move
+    finally:
+        sys.path.remove(str(SCRIPTS))
+    store = str(store_path(tiny_store, "train"))
+    result = first_move.first_moves(str(tiny_run), store)
+    per = result["families"]["handover"]
+    assert set(per) == {"base", "reversed"} and all(set(arms) == {"left", "right"} for arms in per.values())
+    # the expert's first keypose: the giver (left in base, right reversed) sets off for the item, the other stays
+    assert per["base"]["left"]["moving"] == per["reversed"]["right"]["moving"] == 3
+    assert per["base"]["right"]["moving"] == per["reversed"]["left"]["moving"] == 0
+    assert per["base"]["right"]["stays"] is None and per["base"]["right"]["target_to_current_cm"] == 0.0
+    assert 0.0 <= per["base"]["left"]["stays"] <= 1.0
+    assert result == first_move.first_moves(str(tiny_run), store)  # seeded: the same numbers again
+
+    class Still:  # a policy that keeps both arms where they are
+        def eval(self):
+            return self
+
+        def predict(self, obs, generator=None):
+            return obs["proprio"][:, -1:].float()
+
+    monkeypatch.setattr("biroad.policies.checkpoint.load_policy", lambda path: Still())
+    still = first_move.first_moves("still", store)["families"]["handover"]
+    assert still["base"]["left"]["stays"] == still["reversed"]["right"]["stays"] == 1.0
+    assert still["base"]["left"]["to_current_cm"] == 0.0
+    assert "| handover | base | left | 0.0 |" in first_move.table({"families": {"handover": still}})
+    monkeypatch.undo()
+
+    out = tmp_path / "m.json"
+    cmd = [sys.executable, str(SCRIPTS / "first_move.py"), str(tiny_run), "--data", store, "--out", str(out)]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+    assert json.loads(out.read_text())["families"]["handover"] == json.loads(json.dumps(per))
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode != 0 and "exists" in again.stderr  # never over a file
