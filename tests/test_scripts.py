@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import subprocess
@@ -13,6 +14,15 @@ import pytest
 from biroad.data import store_path
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _script(name: str):
+    """The script ``scripts/<name>.py`` as a module (its functions, without running it)."""
+    sys.path.insert(0, str(SCRIPTS))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(SCRIPTS))
 
 
 def test_one_batch_fits_the_batch_it_sees_again_and_again(tiny_store):
@@ -60,11 +70,7 @@ def test_one_batch_bounds_a_heat_maps_cross_entropy_under_its_augmentation(tiny_
 
 
 def test_swap_follow_compares_each_slot_with_both_arms_targets(tiny_run, tiny_store, tmp_path):
-    sys.path.insert(0, str(SCRIPTS))
-    try:
-        import swap_follow
-    finally:
-        sys.path.remove(str(SCRIPTS))
+    swap_follow = _script("swap_follow")
     store = str(store_path(tiny_store, "train"))
     result = swap_follow.follow(str(tiny_run), store)
     per = result["families"]["handover"]
@@ -109,11 +115,7 @@ def test_ship_pretrained_records_each_runs_commit(tiny_run, tiny_store, tmp_path
 
 
 def test_first_move_tells_an_arm_that_stays_from_one_that_sets_off(tiny_run, tiny_store, tmp_path, monkeypatch):
-    sys.path.insert(0, str(SCRIPTS))
-    try:
-        import first_move
-    finally:
-        sys.path.remove(str(SCRIPTS))
+    first_move = _script("first_move")
     store = str(store_path(tiny_store, "train"))
     result = first_move.first_moves(str(tiny_run), store)
     per = result["families"]["handover"]
