@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-ARMS = ("left", "right")
+from biroad.roles import ARMS
 
 
 class _FirstRows:
