@@ -18,11 +18,17 @@ def test_named_experiments_exist():
     assert EXPERIMENTS["main-flow"].compositions == ("50_50", "95_5")
     assert EXPERIMENTS["main-flow"].eval_episodes == 50
     assert (EXPERIMENTS["main-flow"].perturb, EXPERIMENTS["main-flow"].push_scale) == (0.015, 1 / 3)
-    for name in ("main-pi0", "main", "ablations", "data-baselines"):  # one pool, one set of held-out episodes
+    for name in ("main-pi0", "main", "ablations", "data-baselines", "budget"):  # one pool, one set of held-out episodes
         assert EXPERIMENTS[name].pool == "main-flow", name
     for name in ("main", "ablations", "data-baselines"):  # the plain actor and + BiRoAD: main-flow's runs
         shared = [m for m in EXPERIMENTS[name].methods if m.home == "main-flow"]
         assert shared == [replace(FLOW, home="main-flow"), replace(FLOW_BIROAD, home="main-flow")], name
+    # the budget check: main-flow's two methods at 95:5, trained again (in its own folder) for twice the steps
+    from biroad.policies import get_policy
+
+    budget = EXPERIMENTS["budget"]
+    assert budget.methods == (FLOW, FLOW_BIROAD) and budget.compositions == ("95_5",)
+    assert budget.steps == 2 * get_policy("flow_actor").train_defaults["cpu"].steps
 
 
 TINY = dict(

@@ -176,6 +176,18 @@ EXPERIMENTS: dict[str, Experiment] = {
         push_scale=PUSH,
         compositions=("50_50", "95_5"),
     ),
+    "budget": Experiment(
+        name="budget",
+        description="flow actor vs + BiRoAD at 95:5 on every family with twice the cpu preset's training steps "
+        "(12,000), on main-flow's pool and held-out episodes: is the paper's 95:5 gain a matter of training budget? "
+        "(its runs against main-flow's 6,000-step ones of the same seed)",
+        methods=(FLOW, FLOW_BIROAD),
+        pool="main-flow",
+        perturb=RECOVERY,
+        push_scale=PUSH,
+        compositions=("95_5",),
+        steps=12_000,  # twice the flow actor's cpu preset (a test checks it)
+    ),
     "main-pi0": Experiment(
         name="main-pi0",
         description="the π0-style VLA (from scratch) vs + BiRoAD (the suffix's last layer and the head) at 50:50 and "
