@@ -147,3 +147,27 @@ def test_a_smoothed_heat_map_target_peaks_at_the_target_and_narrows_to_one_hot()
     assert info["loss/translation_nll"] > 0 and info["loss/translation"] > 0  # both logged: nll is comparable
     with pytest.raises(ValueError, match="heatmap_sigma"):
         make_policy("peract2", "debug", heatmap_sigma=-1.0)
+
+
+def test_the_token_convolutions_read_each_patch_s_neighbours_in_the_grid():
+    """A kernel that copies the token below (z - 1) moves every token one patch up, in the tokens' x, y, z order."""
+    from torch import nn
+
+    policy = _policy(grid=12, patch=3, token_convs=1)  # 4^3 tokens
+    block = policy.token_convs[0]
+    block[0], block[2] = nn.Identity(), nn.Identity()  # the convolution alone
+    conv = block[1]
+    with torch.no_grad():
+        conv.weight.zero_()
+        conv.bias.zero_()
+        conv.weight[:, :, 1, 1, 0] = torch.eye(conv.in_channels)  # out(x, y, z) = in(x, y, z - 1)
+    n, d = 4, policy.config.input_dim
+    tokens = torch.randn(2, n**3, d, generator=torch.Generator().manual_seed(0))
+    q = torch.stack(torch.meshgrid(*[torch.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3)  # x, y, z order
+    below = torch.tensor([((x * n + y) * n + z - 1) if z > 0 else -1 for x, y, z in q.tolist()])
+    want = tokens + torch.where((below >= 0)[None, :, None], tokens[:, below.clamp(min=0)], 0.0)
+    torch.testing.assert_close(policy._token_convs(tokens), want)
+    plain = _policy(grid=12, patch=3)
+    assert plain._token_convs(tokens) is tokens  # PerAct's decoder: none
+    with pytest.raises(ValueError, match="token_convs"):
+        make_policy("peract2", "debug", token_convs=-1)

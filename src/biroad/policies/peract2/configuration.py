@@ -36,6 +36,11 @@ class PerAct2Config:
     heads: int = 8
     dropout: float = 0.1
 
+    # 3^3 convolutions over the tokens at the patch resolution after the decoding cross-attention (residual): each
+    # token reads its neighbours, as PerAct's decoder convolutions do at full resolution, so a target in free air
+    # (above a part: a pre-grasp) can be placed from the part's token below it; 0: none (PerAct)
+    token_convs: int = 0
+
     # the heads: per arm a heat-map over the voxels (translation), rotation bins per Euler angle, the gripper
     rotation_bins: int = 72  # 5 degrees (PerAct)
     head_dim: int = 256
@@ -61,6 +66,8 @@ class PerAct2Config:
             raise ValueError(f"latents ({self.latents}) must be even: one half per arm")
         if self.latent_dim % self.heads or self.input_dim % self.heads:
             raise ValueError(f"latent_dim and input_dim must be multiples of heads ({self.heads})")
+        if self.token_convs < 0:
+            raise ValueError(f"token_convs is a number of convolution layers (0: none), got {self.token_convs}")
         if self.heatmap_sigma < 0:
             raise ValueError(f"heatmap_sigma is a standard deviation in voxels (0: one-hot), got {self.heatmap_sigma}")
         if self.image_size % self.pcd_stride:

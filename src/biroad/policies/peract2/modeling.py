@@ -10,8 +10,9 @@ Architecture::
     Perceiver   latents (one half per arm) cross-attend to the tokens; each layer: self-attention within each
                 half, then over all latents; the tokens cross-attend back to the latents
     heads       per arm: a heat-map over the voxels (the translation: upsampled tokens joined with the
-                full-resolution features); from the dense features' max and the arm's latent half: Euler-angle
-                bins (x, y, z) and the gripper; cross-entropy on each; argmax at inference
+                full-resolution features; ``token_convs``: 3^3 convolutions over the tokens before that); from the
+                dense features' max and the arm's latent half: Euler-angle bins (x, y, z) and the gripper;
+                cross-entropy on each; argmax at inference
     SE(3) aug   while training, the scene, the proprioception and the targets moved together (PerAct)
 
 Adapted to the suite (docs/policies.md): the grid spans the workspace bounds fitted from the training keyposes;
@@ -98,6 +99,12 @@ class PerAct2(WorkspaceBounds, Policy):
         self.within = nn.ModuleList(Attention(cfg.latent_dim, cfg.heads, cfg.dropout) for _ in range(cfg.depth))
         self.across = nn.ModuleList(Attention(cfg.latent_dim, cfg.heads, cfg.dropout) for _ in range(cfg.depth))
         self.decode_cross = Attention(cfg.input_dim, 1, cfg.dropout, kv_dim=cfg.latent_dim)
+        self.token_convs = nn.ModuleList(
+            nn.Sequential(
+                nn.GroupNorm(1, cfg.input_dim), nn.Conv3d(cfg.input_dim, cfg.input_dim, 3, padding=1), nn.GELU()
+            )
+            for _ in range(cfg.token_convs)
+        )
         self.upsample = nn.ConvTranspose3d(cfg.input_dim, cfg.voxel_dim, cfg.patch, stride=cfg.patch)
         self.dense = nn.Sequential(nn.Conv3d(2 * cfg.voxel_dim, cfg.voxel_dim, 1), nn.GELU())
         self.heatmap = nn.Conv3d(cfg.voxel_dim, 2, 1)  # one translation heat-map per arm
@@ -236,7 +243,7 @@ class PerAct2(WorkspaceBounds, Policy):
         latents = self.encode_cross(latents, inputs, mask=_pad_mask(key_pad, latents.shape[1], 1))
         for within, across in zip(self.within, self.across, strict=True):
             latents = across(within(latents, mask=self.within_mask))
-        tokens = self.decode_cross(tokens, latents)
+        tokens = self._token_convs(self.decode_cross(tokens, latents))
         up = self._upsample(tokens)  # (B, G^3, C0)
         dense = F.gelu(_pointwise(self.dense[0], torch.cat([up, full], dim=-1)))
         heat = _pointwise(self.heatmap, dense).transpose(1, 2)  # (B, 2, G^3)
@@ -263,6 +270,16 @@ class PerAct2(WorkspaceBounds, Policy):
         b, p = full.shape[0], self.config.patch
         weight = self.patchify.weight.permute(0, 2, 3, 4, 1).flatten(1)  # (D, p^3 * C0): a patch's voxels, then C0
         return F.linear(full.reshape(b, -1, p**3 * full.shape[-1]), weight, self.patchify.bias)
+
+    def _token_convs(self, tokens: torch.Tensor) -> torch.Tensor:
+        """``token_convs`` (residual) on the tokens ``(B, g^3, D)``, patches in x, y, z order: the same shape."""
+        if not len(self.token_convs):
+            return tokens
+        g = self.config.grid // self.config.patch
+        vol = tokens.transpose(1, 2).reshape(tokens.shape[0], -1, g, g, g)
+        for conv in self.token_convs:
+            vol = vol + conv(vol)
+        return vol.flatten(2).transpose(1, 2)
 
     def _upsample(self, tokens: torch.Tensor) -> torch.Tensor:
         """``upsample`` (a transposed convolution, kernel = stride = patch) on ``(B, g^3, D)``: ``(B, G^3, C0)``."""
