@@ -9,7 +9,9 @@ again from the same observation is the same, and the episode times out without a
 first keypose of every episode of a store (teacher-forced: the store's first observation) and prints per family,
 configuration and arm the median distance of the prediction to the arm's current position and to its target, and,
 over the arms that must move (their target at least ``--move`` from where they are), how often the prediction
-stays within ``--move`` of the current position instead (*stays*).
+stays within ``--move`` of the current position instead (*stays*). For a policy with voxel heat maps (PerAct2:
+``heatmaps``), also the median over those arms of the heat map's probability within ``RADIUS`` voxels of the
+target and of where the arm is: does the model know where to go, and is it only outvoted by staying?
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from typing import Any
 import numpy as np
 
 from biroad.roles import ARMS
+
+RADIUS = 2  # voxels (per axis) around a position that count as near it, for heat-map policies
 
 
 class _FirstRows:
@@ -58,7 +62,8 @@ def first_moves(checkpoint: str, store: str, tasks: list[str] | None = None, mov
         raise ValueError(f"tasks {missing} are not in {store} (it holds {list(st.tasks)})")
     data = _FirstRows(KeyposeDataset.whole_store(st, tasks))
     gen = torch.Generator().manual_seed(seed)
-    found: dict[tuple[str, str, str], list[tuple[float, float, float]]] = defaultdict(list)
+    heat = hasattr(policy, "heatmaps")
+    found: dict[tuple[str, str, str], list[tuple[float, ...]]] = defaultdict(list)
     with torch.no_grad():
         for b in iter_batches(data, 32, torch.device("cpu")):
             pred = policy.predict(b, generator=gen)[:, 0, :, :3]
@@ -67,15 +72,19 @@ def first_moves(checkpoint: str, store: str, tasks: list[str] | None = None, mov
             to_current = (pred - current).norm(dim=-1)
             to_target = (pred - target).norm(dim=-1)
             needed = (target - current).norm(dim=-1)
+            if heat:
+                probs = policy.heatmaps(b)  # (B, 2, voxels)
+                near = torch.stack([_mass_near(policy, probs, target), _mass_near(policy, probs, current)], -1)
             for i in range(len(pred)):
                 task, rc = st.tasks[int(b["task_id"][i])], ROLE_CONFIGS[int(b["role_config"][i])]
                 for a, arm in enumerate(ARMS):
-                    found[task, rc, arm].append((float(to_current[i, a]), float(to_target[i, a]), float(needed[i, a])))
+                    row = (float(to_current[i, a]), float(to_target[i, a]), float(needed[i, a]))
+                    found[task, rc, arm].append(row + (tuple(near[i, a].tolist()) if heat else ()))
     families: dict[str, dict[str, dict[str, dict[str, Any]]]] = defaultdict(lambda: defaultdict(dict))
     for (task, rc, arm), rows in sorted(found.items()):
         arr = np.asarray(rows)
         moving = arr[:, 2] >= move
-        families[task][rc][arm] = {
+        entry = families[task][rc][arm] = {
             "episodes": len(rows),
             "to_current_cm": round(float(np.median(arr[:, 0])) * 100, 2),
             "to_target_cm": round(float(np.median(arr[:, 1])) * 100, 2),
@@ -83,22 +92,39 @@ def first_moves(checkpoint: str, store: str, tasks: list[str] | None = None, mov
             "moving": int(moving.sum()),
             "stays": round(float((arr[moving, 0] < move).mean()), 4) if moving.any() else None,
         }
+        if heat:  # over the arms that must move
+            for col, where in ((3, "target"), (4, "current")):
+                entry[f"heat_near_{where}"] = round(float(np.median(arr[moving, col])), 4) if moving.any() else None
     return {"checkpoint": str(checkpoint), "store": str(store), "move_m": move, "families": families}
+
+
+def _mass_near(policy: Any, probs: Any, xyz: Any) -> Any:
+    """The heat maps' probability ``(B, 2)`` within ``RADIUS`` voxels (per axis) of each arm's position ``xyz``."""
+    cells = policy.voxel_cells  # (voxels, 3), in the heat maps' order
+    centre = cells[policy.voxel_of(xyz)]  # (B, 2, 3)
+    near = (cells[None, None] - centre[..., None, :]).abs().amax(-1) <= RADIUS
+    return (probs * near).sum(-1)
 
 
 def table(result: dict[str, Any]) -> str:
     """A Markdown table: one line per family, configuration and arm."""
+    rows = [r for per in result["families"].values() for arms in per.values() for r in arms.values()]
+    heat = any("heat_near_target" in r for r in rows)
+    extra = " heat near its target | heat near where it is |" if heat else ""
     lines = [
-        "| family | config | arm | to where it is (cm) | to its target (cm) | target from where it is (cm) | stays |",
-        "|---|---|---|---|---|---|---|",
+        "| family | config | arm | to where it is (cm) | to its target (cm) | target from where it is (cm) | stays |"
+        + extra,
+        "|---|---|---|---|---|---|---|" + "---|---|" * heat,
     ]
     for task, per in result["families"].items():
         for rc, arms in per.items():
             for arm, r in arms.items():
                 stays = "—" if r["stays"] is None else f"{r['stays']:.0%} of {r['moving']}"
+                cells = [r.get(f"heat_near_{w}") for w in ("target", "current")] if heat else []
                 lines.append(
                     f"| {task} | {rc} | {arm} | {r['to_current_cm']:.1f} | {r['to_target_cm']:.1f} | "
                     f"{r['target_to_current_cm']:.1f} | {stays} |"
+                    + "".join(" — |" if c is None else f" {c:.3f} |" for c in cells)
                 )
     return "\n".join(lines)
 

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from biroad.data import store_path
 
@@ -139,6 +140,25 @@ def test_first_move_tells_an_arm_that_stays_from_one_that_sets_off(tiny_run, tin
     assert still["base"]["left"]["stays"] == still["reversed"]["right"]["stays"] == 1.0
     assert still["base"]["left"]["to_current_cm"] == 0.0
     assert "| handover | base | left | 0.0 |" in first_move.table({"families": {"handover": still}})
+    assert "heat_near_target" not in still["base"]["left"] and "heat near" not in first_move.table(result)
+
+    class StillHeat(Still):  # ... whose voxel heat maps put all their mass where each arm is
+        g, lo, hi = 32, torch.tensor([0.0, -1.0, 0.5]), torch.tensor([1.0, 1.0, 1.5])
+        voxel_cells = torch.stack(torch.meshgrid(*[torch.arange(32)] * 3, indexing="ij"), -1).reshape(-1, 3)
+
+        def voxel_of(self, xyz):
+            cell = ((xyz - self.lo) / (self.hi - self.lo) * self.g).long().clamp(0, self.g - 1)
+            return (cell[..., 0] * self.g + cell[..., 1]) * self.g + cell[..., 2]
+
+        def heatmaps(self, obs):
+            at = self.voxel_of(obs["proprio"][:, -1, :, :3].float())[..., None]
+            return torch.zeros(len(at), 2, self.g**3).scatter_(-1, at, 1.0)
+
+    monkeypatch.setattr("biroad.policies.checkpoint.load_policy", lambda path: StillHeat())
+    heat = first_move.first_moves("still", store)["families"]["handover"]
+    assert heat["base"]["left"]["heat_near_current"] == 1.0 and heat["base"]["left"]["heat_near_target"] < 1.0
+    assert heat["base"]["right"]["heat_near_target"] is None  # it does not have to move
+    assert "| 1.000 |" in first_move.table({"families": {"handover": heat}})
     monkeypatch.undo()
 
     out = tmp_path / "m.json"

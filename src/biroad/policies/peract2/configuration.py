@@ -127,6 +127,9 @@ PRESETS = {
             # a Gaussian heat-map target: at 750 steps a family the handover's validation error 21.0 -> 6.1 cm and
             # the two arms' heat maps apart (docs/results/baselines.md)
             "heatmap_sigma": 2.0,
+            # at 750 steps the validation error 6.1 -> 3.2 cm (handover), 6.0 -> 4.5 (plate), and an arm sets off at
+            # the first keypose, where without them both stay (docs/results/baselines.md); +15% a step
+            "token_convs": 2,
         }
     ),
     "paper": _preset({}),

@@ -321,6 +321,11 @@ class PerAct2(WorkspaceBounds, Policy):
         return -(soft * F.log_softmax(logits, dim=-1)).sum(-1).mean()
 
     @torch.no_grad()
+    def heatmaps(self, obs: Mapping[str, Any]) -> torch.Tensor:
+        """Each arm's translation heat map ``(B, 2, G^3)``: probabilities over the voxels (``voxel_cells``' order)."""
+        return self.forward_heads(obs, *self._inputs(obs))[0].softmax(-1)
+
+    @torch.no_grad()
     def predict(self, obs: Mapping[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
         """The next keypose ``(B, 1, 2, 8)``: each arm's most likely voxel, rotation bins and gripper state."""
         heat, rest = self.forward_heads(obs, *self._inputs(obs))
