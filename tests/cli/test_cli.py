@@ -53,6 +53,21 @@ def test_report_says_when_its_parts_come_from_different_pools(tmp_path, capsys):
     assert "note:" not in capsys.readouterr().err  # one pool: nothing to say
 
 
+def test_report_sets_two_studies_of_the_same_methods_side_by_side_with_a_tag(tmp_path, capsys):
+    results = paper_results(outcomes=True)
+    a, b = results.save(tmp_path / "a.json"), results.save(tmp_path / "b.json")
+    assert main(["report", str(a), str(b)]) == 2  # the same records twice
+    assert "both hold" in capsys.readouterr().err
+    method = results.methods()[0]
+    args = ["report", str(a), str(b), "--tag", str(b), "longer", "--paired", method, f"{method} [longer]"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert f"| {method} [longer] |" in out and f"| {method} [longer] − {method} |" in out
+    assert "+0.00 [+0.0, +0.0]" in out  # the same episodes: no difference
+    assert main(["report", str(a), "--tag", str(tmp_path / "other.json"), "x"]) == 2
+    assert "not among the results files" in capsys.readouterr().err
+
+
 def test_report_errors_are_clear(tmp_path, capsys):
     assert main(["report", str(tmp_path / "missing.json")]) == 2
     assert "no results file" in capsys.readouterr().err

@@ -35,7 +35,7 @@ def _report(args: argparse.Namespace) -> int:
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.results import Results
 
-    results = Results.load_all(args.results)
+    results = Results.load_all(args.results, tags=dict(args.tag or []))
     if len(results) == 0:
         raise ValueError(f"{' '.join(args.results)} holds no records; nothing to render")
     pools = sorted({str(b["pool"].get("train"))[:12] for b in _bench_records(results) if b.get("pool")})
@@ -492,6 +492,15 @@ def _report_args(p: argparse.ArgumentParser) -> None:
         metavar=("A", "B"),
         default=None,
         help="also print B - A per composition with a paired bootstrap interval (same episodes)",
+    )
+    p.add_argument(
+        "--tag",
+        nargs=2,
+        action="append",
+        metavar=("RESULTS", "TAG"),
+        default=None,
+        help="label that file's methods 'METHOD [TAG]', to set two studies of the same methods side by side (e.g. "
+        "--tag budget.json '12,000 steps' --paired '3DFA' '3DFA [12,000 steps]'); repeatable",
     )
 
 

@@ -31,6 +31,7 @@ records may carry more fields (steps, failure reason, seconds); they are kept as
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -350,6 +351,17 @@ class Results:
             out._insert(_make_record(raw, f"{source}, record {i}"), where=f"{source}, record {i}")
         return out
 
+    def tagged(self, tag: str) -> Results:
+        """A copy whose methods are labelled ``"<method> [<tag>]"`` (the records otherwise as they are)."""
+        if not tag.strip():
+            raise ValueError("a tag must say something (e.g. '12,000 steps'), got an empty one")
+        label = {m: f"{m} [{tag}]" for m in self.methods()}
+        return Results(
+            (dataclasses.replace(r, method=label[r.method]) for r in self.records),
+            methods=list(label.values()),
+            tasks=self.tasks(),
+        )
+
     @classmethod
     def load(cls, path: str | Path) -> Results:
         path = Path(path)
@@ -362,14 +374,21 @@ class Results:
         return cls.from_json(data, source=str(path))
 
     @classmethod
-    def load_all(cls, paths: Sequence[str | Path]) -> Results:
+    def load_all(cls, paths: Sequence[str | Path], tags: Mapping[str, str] | None = None) -> Results:
         """Several results files read as one: the parts of an experiment (``biroad bench NAME --methods ... |
         --compositions ... | --seeds ...`` writes each part's file), e.g. a composition's second training seed beside
         the whole's first. A record that two files both hold (the same method, composition, task, configuration
-        and training seed) is refused, naming both files: one of them is the right one, not both."""
+        and training seed) is refused, naming both files: one of them is the right one, not both.
+        ``tags``: a file (as given in ``paths``) -> a tag that its methods' labels get, ``"3DFA"`` -> ``"3DFA
+        [TAG]"``, so that two studies of the same methods (another training budget) sit side by side."""
         if not paths:
             raise ValueError("give at least one results file")
-        loaded = [(str(p), cls.load(p)) for p in paths]
+        tags = dict(tags or {})
+        unknown = [t for t in tags if t not in map(str, paths)]
+        if unknown:
+            given = [str(p) for p in paths]
+            raise ValueError(f"tags for {unknown}, which are not among the results files given ({given})")
+        loaded = [(str(p), cls.load(p).tagged(tags[str(p)]) if str(p) in tags else cls.load(p)) for p in paths]
         if len(loaded) == 1:
             return loaded[0][1]
         methods = dict.fromkeys(m for _, r in loaded for m in r.methods())
