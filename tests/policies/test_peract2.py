@@ -171,3 +171,13 @@ def test_the_token_convolutions_read_each_patch_s_neighbours_in_the_grid():
     assert plain._token_convs(tokens) is tokens  # PerAct's decoder: none
     with pytest.raises(ValueError, match="token_convs"):
         make_policy("peract2", "debug", token_convs=-1)
+
+
+def test_the_heat_maps_are_the_distributions_predict_takes_its_voxels_from():
+    policy = _policy(token_convs=1)
+    batch = synthetic_batch(policy, b=3)
+    probs = policy.heatmaps(batch)  # (B, 2, G^3)
+    assert probs.shape == (3, 2, policy.config.grid**3)
+    torch.testing.assert_close(probs.sum(-1), torch.ones(3, 2))
+    xyz = policy.predict(batch)[:, 0, :, :3]
+    torch.testing.assert_close(xyz, policy.voxel_centre(probs.argmax(-1)))
