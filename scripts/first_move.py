@@ -102,7 +102,10 @@ def _mass_near(policy: Any, probs: Any, xyz: Any) -> Any:
     """The heat maps' probability ``(B, 2)`` within ``RADIUS`` voxels (per axis) of each arm's position ``xyz``."""
     cells = policy.voxel_cells  # (voxels, 3), in the heat maps' order
     centre = cells[policy.voxel_of(xyz)]  # (B, 2, 3)
-    near = (cells[None, None] - centre[..., None, :]).abs().amax(-1) <= RADIUS
+    near = None  # (B, 2, voxels), axis by axis: no (B, 2, voxels, 3) tensor at a large grid
+    for axis in range(3):
+        inside = (cells[:, axis] - centre[..., axis, None]).abs() <= RADIUS
+        near = inside if near is None else near & inside
     return (probs * near).sum(-1)
 
 

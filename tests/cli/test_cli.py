@@ -66,6 +66,15 @@ def test_report_sets_two_studies_of_the_same_methods_side_by_side_with_a_tag(tmp
     assert "+0.00 [+0.0, +0.0]" in out  # the same episodes: no difference
     assert main(["report", str(a), "--tag", str(tmp_path / "other.json"), "x"]) == 2
     assert "not among the results files" in capsys.readouterr().err
+    assert main(["report", str(a), str(b), "--tag", str(b), "x", "--tag", str(b), "y"]) == 2
+    assert "more than once" in capsys.readouterr().err
+    # the file as given elsewhere (./b.json for b.json) is the same file; the records keep their outcomes and meta
+    from biroad.eval.results import Results
+
+    both = Results.load_all([a, b], tags={str(b.parent / "." / b.name): "longer"})
+    tagged = [r for r in both.records if r.method == f"{method} [longer]"]
+    plain = [r for r in results.records if r.method == method]
+    assert [(r.episodes, r.meta, r.key[1:]) for r in tagged] == [(r.episodes, r.meta, r.key[1:]) for r in plain]
 
 
 def test_report_errors_are_clear(tmp_path, capsys):

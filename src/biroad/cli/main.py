@@ -35,6 +35,10 @@ def _report(args: argparse.Namespace) -> int:
     from biroad.eval.report import per_task_table, summary_table, write_report
     from biroad.eval.results import Results
 
+    tagged = [path for path, _ in args.tag or []]
+    twice = sorted({p for p in tagged if tagged.count(p) > 1})
+    if twice:
+        raise ValueError(f"--tag names {', '.join(twice)} more than once: give each file one tag")
     results = Results.load_all(args.results, tags=dict(args.tag or []))
     if len(results) == 0:
         raise ValueError(f"{' '.join(args.results)} holds no records; nothing to render")

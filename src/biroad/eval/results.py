@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -383,12 +384,16 @@ class Results:
         [TAG]"``, so that two studies of the same methods (another training budget) sit side by side."""
         if not paths:
             raise ValueError("give at least one results file")
-        tags = dict(tags or {})
-        unknown = [t for t in tags if t not in map(str, paths)]
+        same = lambda p: os.path.normpath(str(p))  # noqa: E731  ./a.json is a.json
+        tags = {same(p): t for p, t in (tags or {}).items()}
+        unknown = [p for p in tags if p not in map(same, paths)]
         if unknown:
             given = [str(p) for p in paths]
-            raise ValueError(f"tags for {unknown}, which are not among the results files given ({given})")
-        loaded = [(str(p), cls.load(p).tagged(tags[str(p)]) if str(p) in tags else cls.load(p)) for p in paths]
+            raise ValueError(
+                f"tags for {unknown}, which are not among the results files given ({given}): name each tagged file "
+                "as one of them"
+            )
+        loaded = [(str(p), cls.load(p).tagged(tags[same(p)]) if same(p) in tags else cls.load(p)) for p in paths]
         if len(loaded) == 1:
             return loaded[0][1]
         methods = dict.fromkeys(m for _, r in loaded for m in r.methods())
