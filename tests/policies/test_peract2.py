@@ -181,3 +181,24 @@ def test_the_heat_maps_are_the_distributions_predict_takes_its_voxels_from():
     torch.testing.assert_close(probs.sum(-1), torch.ones(3, 2))
     xyz = policy.predict(batch)[:, 0, :, :3]
     torch.testing.assert_close(xyz, policy.voxel_centre(probs.argmax(-1)))
+
+
+def test_with_arm_decoders_each_arm_s_heat_map_is_decoded_from_its_own_latent_half():
+    """PerAct2's two decoders: what arm 0's decoder does moves arm 0's heat map, gripper and rotation only."""
+    policy = _policy(arm_decoders=True, token_convs=1, dropout=0.0)
+    batch = synthetic_batch(policy, b=2)
+    inputs = policy._inputs(batch)
+    heat, rest = policy.forward_heads(batch, *inputs)
+    assert heat.shape == (2, 2, policy.config.grid**3) and rest.shape[:2] == (2, 2)
+    with torch.no_grad():
+        for p in policy.arm_decode_cross[0].parameters():
+            p.add_(0.5 * torch.randn_like(p))
+    heat2, rest2 = policy.forward_heads(batch, *inputs)
+    assert not torch.allclose(heat2[:, 0], heat[:, 0]) and not torch.allclose(rest2[:, 0], rest[:, 0])
+    torch.testing.assert_close(heat2[:, 1], heat[:, 1])
+    torch.testing.assert_close(rest2[:, 1], rest[:, 1])
+    policy.train()
+    loss, _ = policy.compute_loss({**batch, "generator": torch.Generator().manual_seed(0)})
+    loss.backward()
+    assert all(p.grad is not None for p in policy.arm_decode_cross.parameters())
+    assert not hasattr(policy, "decode_cross") and not hasattr(_policy(), "arm_decode_cross")

@@ -36,6 +36,10 @@ class PerAct2Config:
     heads: int = 8
     dropout: float = 0.1
 
+    # the decoding cross-attention per arm, each arm's tokens from its own latent half (PerAct2's two decoders;
+    # the upsampling and the dense layers shared, a heat map each), or one over all latents for both heat maps
+    arm_decoders: bool = False
+
     # 3^3 convolutions over the tokens at the patch resolution after the decoding cross-attention (residual): each
     # token reads its neighbours, as PerAct's decoder convolutions do at full resolution, so a target in free air
     # (above a part: a pre-grasp) can be placed from the part's token below it; 0: none (PerAct)
@@ -132,7 +136,7 @@ PRESETS = {
             "token_convs": 2,
         }
     ),
-    "paper": _preset({}),
+    "paper": _preset({"arm_decoders": True}),
 }
 
 INFERENCE_FIELDS: tuple[str, ...] = ()

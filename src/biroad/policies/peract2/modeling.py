@@ -10,9 +10,10 @@ Architecture::
     Perceiver   latents (one half per arm) cross-attend to the tokens; each layer: self-attention within each
                 half, then over all latents; the tokens cross-attend back to the latents
     heads       per arm: a heat-map over the voxels (the translation: upsampled tokens joined with the
-                full-resolution features; ``token_convs``: 3^3 convolutions over the tokens before that); from the
-                dense features' max and the arm's latent half: Euler-angle bins (x, y, z) and the gripper;
-                cross-entropy on each; argmax at inference
+                full-resolution features; ``token_convs``: 3^3 convolutions over the tokens before that;
+                ``arm_decoders``: each arm's tokens decoded from its own latent half, as PerAct2); from the dense
+                features' max and the arm's latent half: Euler-angle bins (x, y, z) and the gripper; cross-entropy
+                on each; argmax at inference
     SE(3) aug   while training, the scene, the proprioception and the targets moved together (PerAct)
 
 Adapted to the suite (docs/policies.md): the grid spans the workspace bounds fitted from the training keyposes;
@@ -98,7 +99,12 @@ class PerAct2(WorkspaceBounds, Policy):
         self.encode_cross = Attention(cfg.latent_dim, 1, cfg.dropout, kv_dim=cfg.input_dim)
         self.within = nn.ModuleList(Attention(cfg.latent_dim, cfg.heads, cfg.dropout) for _ in range(cfg.depth))
         self.across = nn.ModuleList(Attention(cfg.latent_dim, cfg.heads, cfg.dropout) for _ in range(cfg.depth))
-        self.decode_cross = Attention(cfg.input_dim, 1, cfg.dropout, kv_dim=cfg.latent_dim)
+        if cfg.arm_decoders:  # PerAct2: each arm's tokens decoded from its own latent half
+            self.arm_decode_cross = nn.ModuleList(
+                Attention(cfg.input_dim, 1, cfg.dropout, kv_dim=cfg.latent_dim) for _ in range(2)
+            )
+        else:
+            self.decode_cross = Attention(cfg.input_dim, 1, cfg.dropout, kv_dim=cfg.latent_dim)
         self.token_convs = nn.ModuleList(
             nn.Sequential(
                 nn.GroupNorm(1, cfg.input_dim), nn.Conv3d(cfg.input_dim, cfg.input_dim, 3, padding=1), nn.GELU()
@@ -243,13 +249,25 @@ class PerAct2(WorkspaceBounds, Policy):
         latents = self.encode_cross(latents, inputs, mask=_pad_mask(key_pad, latents.shape[1], 1))
         for within, across in zip(self.within, self.across, strict=True):
             latents = across(within(latents, mask=self.within_mask))
-        tokens = self._token_convs(self.decode_cross(tokens, latents))
-        up = self._upsample(tokens)  # (B, G^3, C0)
+        halves = latents.unflatten(1, (2, half))  # (B, 2, half, latent_dim)
+        if cfg.arm_decoders:  # both arms' decoders as one batch of 2B from here on: (arm, sample)
+            tokens = torch.cat([dec(tokens, halves[:, a]) for a, dec in enumerate(self.arm_decode_cross)])
+            full = full.repeat(2, 1, 1)
+        else:
+            tokens = self.decode_cross(tokens, latents)
+        up = self._upsample(self._token_convs(tokens))  # (B or 2B, G^3, C0)
         dense = F.gelu(_pointwise(self.dense[0], torch.cat([up, full], dim=-1)))
-        heat = _pointwise(self.heatmap, dense).transpose(1, 2)  # (B, 2, G^3)
-        pooled = dense.amax(1)  # (B, C0)
-        arms = latents.unflatten(1, (2, half)).mean(2)  # (B, 2, latent_dim)
-        rest = torch.stack([head(torch.cat([pooled, arms[:, a]], -1)) for a, head in enumerate(self.arm_heads)], 1)
+        logits = _pointwise(self.heatmap, dense)  # (B or 2B, G^3, 2): channel a is arm a's heat map
+        pooled = dense.amax(1)  # (B or 2B, C0)
+        if cfg.arm_decoders:  # arm a's heat map and pooled features from arm a's decoder
+            heat = torch.stack([logits[a * b : (a + 1) * b, :, a] for a in range(2)], 1)  # (B, 2, G^3)
+            pooled = pooled.unflatten(0, (2, b)).transpose(0, 1)  # (B, 2, C0)
+        else:
+            heat, pooled = logits.transpose(1, 2), pooled[:, None].expand(-1, 2, -1)
+        arms = halves.mean(2)  # (B, 2, latent_dim)
+        rest = torch.stack(
+            [head(torch.cat([pooled[:, a], arms[:, a]], -1)) for a, head in enumerate(self.arm_heads)], 1
+        )
         return heat, rest
 
     # The full-resolution layers are convolutions (their weights are Conv3d's, as PerAct's), computed channels last:
