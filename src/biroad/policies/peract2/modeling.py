@@ -252,11 +252,14 @@ class PerAct2(WorkspaceBounds, Policy):
         halves = latents.unflatten(1, (2, half))  # (B, 2, half, latent_dim)
         if cfg.arm_decoders:  # both arms' decoders as one batch of 2B from here on: (arm, sample)
             tokens = torch.cat([dec(tokens, halves[:, a]) for a, dec in enumerate(self.arm_decode_cross)])
-            full = full.repeat(2, 1, 1)
         else:
             tokens = self.decode_cross(tokens, latents)
         up = self._upsample(self._token_convs(tokens))  # (B or 2B, G^3, C0)
-        dense = F.gelu(_pointwise(self.dense[0], torch.cat([up, full], dim=-1)))
+        # the dense layer on [up, full] as two products: the skip's once, whatever the decoders (B or 2B)
+        weight = self.dense[0].weight.flatten(1)
+        c0 = up.shape[-1]
+        skip = F.linear(full, weight[:, c0:], self.dense[0].bias)  # (B, G^3, C0)
+        dense = F.gelu((F.linear(up, weight[:, :c0]).unflatten(0, (-1, b)) + skip).flatten(0, 1))
         logits = _pointwise(self.heatmap, dense)  # (B or 2B, G^3, 2): channel a is arm a's heat map
         pooled = dense.amax(1)  # (B or 2B, C0)
         if cfg.arm_decoders:  # arm a's heat map and pooled features from arm a's decoder
