@@ -64,6 +64,11 @@ def test_report_sets_two_studies_of_the_same_methods_side_by_side_with_a_tag(tmp
     out = capsys.readouterr().out
     assert f"| {method} [longer] |" in out and f"| {method} [longer] − {method} |" in out
     assert "+0.00 [+0.0, +0.0]" in out  # the same episodes: no difference
+    # the files may come after the options too
+    assert main(["report", str(a), "--tag", str(b), "longer", str(b), "--paired", method, f"{method} [longer]"]) == 0
+    assert capsys.readouterr().out == out
+    with pytest.raises(SystemExit):
+        main(["report", str(a), "--no-such-option"])
     assert main(["report", str(a), "--tag", str(tmp_path / "other.json"), "x"]) == 2
     assert "not among the results files" in capsys.readouterr().err
     assert main(["report", str(a), str(b), "--tag", str(b), "x", "--tag", str(b), "y"]) == 2

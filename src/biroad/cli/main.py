@@ -944,7 +944,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = next((a for a in argv if not a.startswith("-")), "")  # the first word; "" for --help, --version
     parser = build_parser(only=command if command in COMMANDS else "")
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra and args.command == "report" and not any(e.startswith("-") for e in extra):
+        args.results += extra  # files after an option (``report a.json --tag b.json x b.json``) are files too
+    elif extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(args.func(args))
     except BrokenPipeError:
