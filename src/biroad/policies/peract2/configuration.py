@@ -134,6 +134,9 @@ PRESETS = {
             # at 750 steps the validation error 6.1 -> 3.2 cm (handover), 6.0 -> 4.5 (plate), and an arm sets off at
             # the first keypose, where without them both stay (docs/results/baselines.md); +15% a step
             "token_convs": 2,
+            # arm_decoders stays off here: at 750 steps it reads the configuration no better (the reversed plate's
+            # left arm still sets off, the reversed handover's right arm stays) and costs 44% more a step
+            # (docs/results/baselines.md)
         }
     ),
     "paper": _preset({"arm_decoders": True}),
