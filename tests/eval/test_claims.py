@@ -54,7 +54,7 @@ def test_a_difference_of_differences_is_the_two_paired_differences_apart():
 
 
 def test_gains_at_both_compositions_larger_at_95_5_confirm_claims_1_and_2():
-    v = _verdicts(main_flow=_main(0.1, 0.25))
+    v = _verdicts(main_flow=_main(0.1, 0.25), main_pi0=_main(0.1, 0.25, L.pi0, L.pi0_biroad))
     assert v[1] == "confirmed" and v[2] == "confirmed"
     assert v[3] == v[4] == v[5] == v[6] == "not measured"
 
@@ -73,12 +73,14 @@ def test_both_backbones_are_read_and_a_missing_one_is_named():
     assert verdicts[0].verdict == "not confirmed"  # π0's loss at 95:5 contradicts claim 1
     assert any(L.pi0_biroad in f.label for f in verdicts[0].findings)
     alone = evaluate_claims(main_flow=flow)[0]
-    assert alone.verdict == "confirmed" and any("main-pi0" in m for m in alone.missing)
+    # every finding measured supports it, but π0's half is not measured: not yet confirmed
+    assert alone.verdict == "inconclusive" and any("main-pi0" in m for m in alone.missing)
+    assert alone.deciding is min(alone.findings, key=lambda f: f.ci.low)  # the weakest supporting finding
     only_50 = Results()
     _add(only_50, L.flow, "50_50", {"base": 0.6, "reversed": 0.3})
     _add(only_50, L.flow_biroad, "50_50", {"base": 0.7, "reversed": 0.4})
     one, two = evaluate_claims(main_flow=only_50)[:2]
-    assert one.verdict == "confirmed" and len(one.findings) == 3  # 50:50 measured, 95:5 named as missing
+    assert one.verdict == "inconclusive" and len(one.findings) == 3  # 50:50 measured, 95:5 named as missing
     assert two.verdict == "not measured" and any("lacks" in m and "95:5" in m for m in two.missing)
 
 
@@ -101,6 +103,21 @@ def test_the_ablation_claims_read_the_placements_and_the_mlp():
     assert L.placements["late"] in worse_late.deciding.label and "Rev." in worse_late.deciding.label
 
 
+def test_an_ablation_part_decides_claim_4_and_leaves_claim_3_open():
+    part = Results()  # one of the table's rows trained so far: the MLP, beside the plain actor and full
+    _add(part, L.flow, "95_5", {"base": 0.7, "reversed": 0.2})
+    _add(part, L.param_matched_mlp, "95_5", {"base": 0.75, "reversed": 0.25})
+    _add(part, L.flow_biroad, "95_5", {"base": 0.8, "reversed": 0.45})
+    three, four = evaluate_claims(ablations=part)[2:4]
+    assert four.verdict == "confirmed" and not four.missing
+    assert three.verdict == "inconclusive" and len(three.findings) == 1  # full − MLP on Mean, the rest to measure
+    assert sum(L.placements["late"] in m for m in three.missing) == 3  # late − early, late − middle, full − late
+    loses = Results()
+    for method, rev in ((L.param_matched_mlp, 0.25), (L.flow_biroad, 0.05)):
+        _add(loses, method, "95_5", {"base": 0.7, "reversed": rev})
+    assert evaluate_claims(ablations=loses)[2].verdict == "not confirmed"  # a contradiction needs no other row
+
+
 def test_the_data_baselines_claim_and_a_file_that_lacks_a_method():
     res = Results()
     _add(res, L.arm_swap, "95_5", {"base": 0.5, "reversed": 0.2})
@@ -111,7 +128,9 @@ def test_the_data_baselines_claim_and_a_file_that_lacks_a_method():
     _add(partial, L.arm_swap, "95_5", {"base": 0.5, "reversed": 0.2})
     _add(partial, L.flow_biroad, "95_5", {"base": 0.8, "reversed": 0.4})
     claim5 = evaluate_claims(data_baselines=partial)[4]
-    assert claim5.verdict == "confirmed" and any(L.oversampling in m for m in claim5.missing)
+    assert claim5.verdict == "inconclusive" and any(L.oversampling in m for m in claim5.missing)
+    page = claims_page(evaluate_claims(data_baselines=partial))
+    assert "| 5 | " + CLAIMS[5] + " | **inconclusive** (part not measured) |" in page
 
 
 def _branch(antisym: list[float]) -> dict:
@@ -167,7 +186,8 @@ def test_the_page_and_the_command(tmp_path, capsys):
     flow.parent.mkdir()
     _main(0.1, 0.25).save(flow)
     page = claims_page(evaluate_claims(main_flow=flow), links={"main-flow": ["results/main_flow.json"]})
-    assert page.count("| **not measured** |") == 4 and page.count("| **confirmed** |") == 2
+    # π0's half of claims 1 and 2 not given: every finding measured supports them, still inconclusive
+    assert page.count("| **not measured** |") == 4 and page.count("| **inconclusive** (part not measured) |") == 2
     assert "[main_flow.json](results/main_flow.json)" in page
     for text in CLAIMS.values():
         assert text in page
@@ -176,7 +196,7 @@ def test_the_page_and_the_command(tmp_path, capsys):
     assert main(["claims", "--main-flow", str(flow), "--out", str(out)]) == 0
     written = out.read_text()
     assert "](../results/main_flow.json)" in written and "Written by `biroad claims --main-flow" in written
-    assert "1. " + CLAIMS[1] + ": confirmed" in capsys.readouterr().out
+    assert "1. " + CLAIMS[1] + ": inconclusive" in capsys.readouterr().out
     assert main(["claims", "--main-flow", str(flow), "--out", str(out)]) == 2  # never over a page
     assert "--overwrite" in capsys.readouterr().err
     assert main(["claims"]) == 2
@@ -196,7 +216,8 @@ def test_an_experiments_parts_read_as_one(tmp_path, capsys):
     assert [(f.value, f.ci) for v in a for f in v.findings] == [(f.value, f.ci) for v in b for f in v.findings]
     assert main(["claims", "--main-flow", *map(str, paths)]) == 0
     page = capsys.readouterr().out
-    assert "[part_50_50.json](" in page and "[part_95_5.json](" in page and page.count("| **confirmed** |") == 2
+    assert "[part_50_50.json](" in page and "[part_95_5.json](" in page
+    assert page.count("| **inconclusive** (part not measured) |") == 2
     assert main(["report", *map(str, paths)]) == 0
     from_parts = capsys.readouterr().out
     assert main(["report", str(tmp_path / "whole.json")]) == 0

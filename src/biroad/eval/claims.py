@@ -5,9 +5,10 @@ Every claim is decided by *findings*: a paired contrast of methods evaluated on 
 accuracy against chance. A finding **supports** the claim when its 95% interval lies above 0, **contradicts** it
 when the interval lies below 0, and is **unresolved** when the interval holds 0. A claim is
 
-* **confirmed** when every finding measured supports it,
-* **not confirmed** when at least one finding contradicts it,
-* **inconclusive** otherwise (some finding's interval holds 0 and none contradicts),
+* **confirmed** when every one of its findings is measured and supports it,
+* **not confirmed** when at least one finding contradicts it (whatever is not measured yet),
+* **inconclusive** otherwise: some finding's interval holds 0, or part of the claim is not measured yet (a
+  method missing from the files given) and none measured contradicts it,
 * **not measured** when none of the results files it needs was given.
 
 The sign rule is deliberately plain: it says which direction the evaluation resolves, and each finding's interval
@@ -135,7 +136,7 @@ class ClaimVerdict:
             return "not measured"
         if "contradicts" in reads:
             return "not confirmed"
-        if all(r == "supports" for r in reads):
+        if all(r == "supports" for r in reads) and not self.missing:
             return "confirmed"
         return "inconclusive"
 
@@ -143,7 +144,8 @@ class ClaimVerdict:
     def deciding(self) -> Finding | None:
         """The finding that decides the verdict: the most contradicting one (lowest upper bound) for "not
         confirmed", the weakest supporting one (lowest lower bound) for "confirmed", and for "inconclusive" the
-        unresolved one with the lowest estimate."""
+        unresolved one with the lowest estimate (or, with every finding supporting and part of the claim not
+        measured, the weakest supporting one)."""
         if not self.findings:
             return None
         verdict = self.verdict
@@ -151,7 +153,10 @@ class ClaimVerdict:
             return min((f for f in self.findings if f.reads == "contradicts"), key=lambda f: f.ci.high)
         if verdict == "confirmed":
             return min(self.findings, key=lambda f: f.ci.low)
-        return min((f for f in self.findings if f.reads == "unresolved"), key=lambda f: f.value)
+        unresolved = [f for f in self.findings if f.reads == "unresolved"]
+        if not unresolved:  # inconclusive for what is not measured yet
+            return min(self.findings, key=lambda f: f.ci.low)
+        return min(unresolved, key=lambda f: f.value)
 
 
 def _load_results(path: str | Path | Results | None) -> Results | None:
@@ -402,7 +407,8 @@ def claims_page(
         "A finding is a paired contrast on the same held-out episodes (or a probe accuracy against chance), in "
         "percentage points with its 95% interval: it **supports** a claim when the interval lies above 0, "
         "**contradicts** it when it lies below 0, and is **unresolved** when it holds 0. A claim is **confirmed** "
-        "when every finding supports it, **not confirmed** when one contradicts it, **inconclusive** otherwise.",
+        "when every finding supports it and none is missing, **not confirmed** when one contradicts it, "
+        "**inconclusive** otherwise (a finding unresolved, or a part not measured yet).",
         "",
         "| # | Claim | Verdict | Deciding finding | Estimate [95% CI] | Results |",
         "|---|---|---|---|---|---|",
@@ -411,7 +417,8 @@ def claims_page(
         d = v.deciding
         keys = list(dict.fromkeys(f.source for f in v.findings))
         lines.append(
-            f"| {v.number} | {v.claim} | **{v.verdict}** | {d.label if d else '—'} | {_fmt(d) if d else '—'} | "
+            f"| {v.number} | {v.claim} | **{v.verdict}**{' (part not measured)' if v.missing and v.findings else ''} | "
+            f"{d.label if d else '—'} | {_fmt(d) if d else '—'} | "
             f"{', '.join(source_text(k) for k in keys) or '—'} |"
         )
     for v in verdicts:
