@@ -377,10 +377,11 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     (tmp_path / "other_pool.json").write_text(json.dumps(raw))
     with pytest.raises(ValueError, match=r"another pool \(train: '0000[^)]*\); it cannot"):  # same platform
         run_experiment(exp, here, reuse=[tmp_path / "other_pool.json"], **part_only)
+    other = "SSE3" if platform_info()["simd"] != "SSE3" else "AVX2"  # a SIMD level not this machine's
     for rec in raw["records"]:  # the pool collected on another platform: the error says where each was made
-        rec["meta"]["bench"]["platform"]["pool"] = [{**platform_info(), "simd": "AVX2"}]
+        rec["meta"]["bench"]["platform"]["pool"] = [{**platform_info(), "simd": other}]
     (tmp_path / "other_platform.json").write_text(json.dumps(raw))
-    with pytest.raises(ValueError, match=rf"\(collected on AVX2, this one is {platform_info()['simd']}: a pool"):
+    with pytest.raises(ValueError, match=rf"\(collected on {other}, this one is {platform_info()['simd']}: a pool"):
         run_experiment(exp, here, reuse=[tmp_path / "other_platform.json"], **part_only)
     for rec in raw["records"]:
         del rec["meta"]["bench"]

@@ -190,7 +190,7 @@ def test_a_store_records_the_platforms_that_collected_it(pool, tmp_path, monkeyp
     assert open_dataset(train).attrs["platforms"] == [here] and here["simd"] and here["numpy"] and "torch" not in here
     copy = tmp_path / "copy" / "train.zarr"
     shutil.copytree(train, copy)
-    elsewhere = {**here, "simd": "AVX2"}
+    elsewhere = {**here, "simd": "SSE3" if here["simd"] != "SSE3" else "AVX2"}  # another SIMD level than this one's
     monkeypatch.setattr("biroad._code.platform_info", lambda with_torch=True: elsewhere)
     settings = open_dataset(copy).settings
     store = DemoStore.create_or_open(copy, settings, {})  # opened to append on another machine
