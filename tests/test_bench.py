@@ -383,6 +383,10 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     (tmp_path / "other_platform.json").write_text(json.dumps(raw))
     with pytest.raises(ValueError, match=rf"\(collected on {other}, this one is {platform_info()['simd']}: a pool"):
         run_experiment(exp, here, reuse=[tmp_path / "other_platform.json"], **part_only)
+    fresh = tmp_path / "fresh"  # no pool yet: refused before the collection, which would end in the refusal above
+    with pytest.raises(ValueError, match=rf"another platform \(\S*other_platform.json: {other}\); this machine is"):
+        run_experiment(exp, fresh, reuse=[tmp_path / "other_platform.json"], **part_only)
+    assert not (fresh / "tiny" / "data").exists()
     for rec in raw["records"]:
         del rec["meta"]["bench"]
     (tmp_path / "legacy.json").write_text(json.dumps(raw))

@@ -409,6 +409,39 @@ def _load_reuse(paths: Sequence[str | Path]) -> dict[tuple[str, str, int, str], 
     return found
 
 
+def _refuse_other_platform_pool(
+    found: dict[tuple[str, str, int, str], list[tuple[Any, str]]],
+    exp: Experiment,
+    seeds: Sequence[int],
+    data: Path,
+) -> None:
+    """Before a pool is collected for ``--reuse``: a ValueError where every record of this experiment's runs in the
+    files says its pool was collected on another SIMD level than this machine's. A pool collected again on another
+    platform differs in its last bits (its digest with them), so ``_reusable`` would refuse those records, after the
+    collection (many minutes); this says so first. Records that do not record their pool's platform pass."""
+    from biroad._code import platform_info
+    from biroad.data import store_path
+    from biroad.eval.results import pool_simd
+
+    if (store_path(data, "train") / "zarr.json").is_file():
+        return  # the pool is here: its digest decides, exactly
+    wanted = {(_label(m, exp.preset), c, s) for m in exp.methods for c in exp.compositions for s in seeds}
+    made_on: dict[str, set[str]] = {}  # file -> the SIMD levels its wanted records' pools were collected on
+    for (label, comp, seed, _), hits in found.items():
+        if (label, comp, seed) in wanted:
+            for rec, path in hits:
+                made_on.setdefault(path, set()).add(pool_simd(rec.meta.get("bench") or {}) or "")
+    here_on = platform_info()["simd"]
+    if made_on and all("" not in levels and here_on not in levels for levels in made_on.values()):
+        there = "; ".join(f"{path}: {', '.join(sorted(levels))}" for path, levels in sorted(made_on.items()))
+        raise ValueError(
+            f"--reuse: the records this run would take stand on a pool collected on another platform ({there}); "
+            f"this machine is {here_on}, and a pool collected again on another platform differs in its floating "
+            "point's last bits, so its digest would not match theirs after the collection. Run the experiment on "
+            f"a machine of that SIMD level, or leave the file out to train those runs here (pool under {data})"
+        )
+
+
 def _reusable(
     found: dict[tuple[str, str, int, str], list[tuple[Any, str]]],
     label: str,
@@ -683,6 +716,8 @@ def run_experiment(
         perturb=owner.perturb,
         push_scale=owner.push_scale,
     )
+    found = _load_reuse(reuse)
+    _refuse_other_platform_pool(found, exp, seeds, data)
     try:
         timed("collect", lambda: collect(pool, progress=progress))
     except StoreError as err:
@@ -692,7 +727,6 @@ def run_experiment(
         ) from err
     pool_digest = {split: store_digest(store_path(data, split)) for split in ("train", "val")}
     pool_platforms = open_dataset(store_path(data, "train"), check_values=False).attrs.get("platforms")
-    found = _load_reuse(reuse)
     plans = []  # (label, key, composition, seed, run folder, training config, eval folder, eval tasks)
     # a composition's methods of one seed next to each other: trained side by side, they share the machine alike
     for comp, seed, spec in ((c, s, m) for c in exp.compositions for s in seeds for m in exp.methods):

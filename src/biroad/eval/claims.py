@@ -151,10 +151,8 @@ class ClaimVerdict:
         verdict = self.verdict
         if verdict == "not confirmed":
             return min((f for f in self.findings if f.reads == "contradicts"), key=lambda f: f.ci.high)
-        if verdict == "confirmed":
-            return min(self.findings, key=lambda f: f.ci.low)
         unresolved = [f for f in self.findings if f.reads == "unresolved"]
-        if not unresolved:  # inconclusive for what is not measured yet
+        if verdict == "confirmed" or not unresolved:  # or inconclusive for what is not measured yet
             return min(self.findings, key=lambda f: f.ci.low)
         return min(unresolved, key=lambda f: f.value)
 
