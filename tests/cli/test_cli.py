@@ -56,8 +56,10 @@ def test_report_says_when_its_parts_come_from_different_pools(tmp_path, capsys):
 def test_report_sets_two_studies_of_the_same_methods_side_by_side_with_a_tag(tmp_path, capsys):
     results = paper_results(outcomes=True)
     a, b = results.save(tmp_path / "a.json"), results.save(tmp_path / "b.json")
-    assert main(["report", str(a), str(b)]) == 2  # the same records twice
-    assert "both hold" in capsys.readouterr().err
+    assert main(["report", str(a), str(b)]) == 0  # the same records twice: taken once
+    assert main(["report", str(a)]) == 0
+    outs = capsys.readouterr().out
+    assert outs[: len(outs) // 2] == outs[len(outs) // 2 :]
     method = results.methods()[0]
     args = ["report", str(a), str(b), "--tag", str(b), "longer", "--paired", method, f"{method} [longer]"]
     assert main(args) == 0

@@ -205,7 +205,8 @@ def test_the_page_and_the_command(tmp_path, capsys):
 
 def test_an_experiments_parts_read_as_one(tmp_path, capsys):
     """``--main-flow A B``: the parts' files of one experiment (e.g. a composition's second seed written as a part)
-    decide as the whole's file does; a record two files both hold is refused, naming both."""
+    decide as the whole's file does; a record two files both hold is taken once where it is the same record (a run
+    two parts share) and refused, naming both files, where it differs."""
     whole = _main(0.1, 0.25)
     paths = []
     for comp in whole.compositions():
@@ -229,9 +230,16 @@ def test_an_experiments_parts_read_as_one(tmp_path, capsys):
     rows = [line.split(" | ")[2] for line in page.splitlines() if line.startswith("| (3DFA + BiRoAD)")]
     assert rows and set(rows) == {"1", "2"}
     assert "The findings with 1 under Seeds (from `main-flow`) stand on one training seed" in page
-    assert main(["claims", "--main-flow", str(paths[0]), str(tmp_path / "whole.json")]) == 2
+    assert main(["claims", "--main-flow", str(paths[0]), str(tmp_path / "whole.json")]) == 0  # shared: taken once
+    c = evaluate_claims(main_flow=Results.load_all([paths[0], tmp_path / "whole.json"]))
+    assert [(f.value, f.ci) for v in a for f in v.findings] == [(f.value, f.ci) for v in c for f in v.findings]
+    capsys.readouterr()
+    other = json.loads((tmp_path / "whole.json").read_text())
+    other["records"][0]["meta"] = {"checkpoint": "another run"}
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    assert main(["claims", "--main-flow", str(paths[0]), str(tmp_path / "other.json")]) == 2
     err = capsys.readouterr().err
-    assert "both hold" in err and str(paths[0]) in err and "whole.json" in err
+    assert "both hold" in err and str(paths[0]) in err and "other.json" in err
 
 
 def test_claims_reject_a_file_that_is_not_results(tmp_path, capsys):

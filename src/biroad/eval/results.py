@@ -379,7 +379,9 @@ class Results:
         """Several results files read as one: the parts of an experiment (``biroad bench NAME --methods ... |
         --compositions ... | --seeds ...`` writes each part's file), e.g. a composition's second training seed beside
         the whole's first. A record that two files both hold (the same method, composition, task, configuration
-        and training seed) is refused, naming both files: one of them is the right one, not both.
+        and training seed) is taken once where both hold the same record (its episodes and provenance: a run that
+        two parts share, such as the plain actor each ablation part reuses), and refused, naming both files, where
+        they differ: one of them is the right one, not both.
         ``tags``: a file (as given in ``paths``) -> a tag that its methods' labels get, ``"3DFA"`` -> ``"3DFA
         [TAG]"``, so that two studies of the same methods (another training budget) sit side by side."""
         if not paths:
@@ -398,16 +400,19 @@ class Results:
             return loaded[0][1]
         methods = dict.fromkeys(m for _, r in loaded for m in r.methods())
         out = cls(methods=list(methods), tasks=list(dict.fromkeys(t for _, r in loaded for t in r.tasks())))
-        source: dict[tuple[str, str, str, str, int], str] = {}
+        source: dict[tuple[str, str, str, str, int], tuple[str, Record]] = {}
         for where, results in loaded:
             for rec in results.records:
                 if rec.key in source:
+                    if source[rec.key][1] == rec:
+                        continue  # the same evaluation, in both files
                     m, c, t, r, s = rec.key
                     raise ValueError(
-                        f"{source[rec.key]} and {where} both hold method={m!r}, composition={c!r}, task={t!r}, "
-                        f"role_config={r!r}, train_seed={s}: give only one of them for it"
+                        f"{source[rec.key][0]} and {where} both hold method={m!r}, composition={c!r}, task={t!r}, "
+                        f"role_config={r!r}, train_seed={s}, with other episodes or provenance: give only one of "
+                        "them for it"
                     )
-                source[rec.key] = where
+                source[rec.key] = (where, rec)
                 out._insert(rec, where=where)
         return out
 
