@@ -68,3 +68,22 @@ def test_act_learns_a_batch_of_chunks():
         loss.backward()
         opt.step()
     assert info["loss/l1"] < 0.3 * first, (first, info["loss/l1"])
+
+
+def test_fine_tokens_double_the_token_grid_and_keep_each_token_at_its_cell():
+    torch.manual_seed(0)
+    coarse = fitted(make_policy("act", "debug", instructions=INSTRUCTIONS, token_xyz=True)).eval()
+    fine = fitted(make_policy("act", "debug", instructions=INSTRUCTIONS, token_xyz=True, fine_tokens=True)).eval()
+    assert fine.config.stride == coarse.config.stride // 2 == fine.config.backbone_stride // 2
+    batch = synthetic_batch(fine, b=2)
+    ncam, side = len(fine.config.cameras), fine.config.image_size // coarse.config.stride
+    tokens, pos = coarse.observation_tokens(batch)
+    assert tokens.shape[1] == pos.shape[1] == 2 + ncam * side**2
+    tokens, pos = fine.observation_tokens(batch)
+    assert tokens.shape[1] == pos.shape[1] == 2 + ncam * (2 * side) ** 2
+    assert fine.predict(batch).shape == coarse.predict(batch).shape
+    # the backbone's parameters are the same; only the third stage's projection is added
+    extra = {n for n, _ in fine.named_parameters()} - {n for n, _ in coarse.named_parameters()}
+    assert extra == {"fine_proj.weight", "fine_proj.bias"}
+    with pytest.raises(ValueError, match="multiple of"):
+        make_policy("act", "debug", image_size=100)

@@ -27,6 +27,11 @@ class ACTConfig:
     backbone_norm: str = "batch"  # "batch" (frozen statistics with pretrained weights, as ACT) or "group"
     backbone_maxpool: bool = True  # the stem's max-pool (ResNet's): feature maps at 1/32 of the image, else 1/16
     backbone_weights: str | None = None  # a local safetensors file in torchvision's resnet18 names
+    # tokens at the third stage's resolution (half the backbone's stride: 8 x 8 a camera at 128 x 128 with the
+    # max-pool, where the last stage gives 4 x 4): a 1x1 projection of stage 3 plus the upsampled projection of
+    # stage 4, one top-down step of a feature pyramid. Not in ACT (one level, stride 32); the backbone's cost is
+    # unchanged, the transformer reads 4x the tokens (docs/policies.md)
+    fine_tokens: bool = False
     # add an embedding of each feature-map cell's world position (from depth) to its token: not in ACT, which
     # reads RGB alone; a from-scratch model on a few hundred episodes may need it (docs/policies.md)
     token_xyz: bool = False
@@ -58,15 +63,21 @@ class ACTConfig:
             raise ValueError(
                 f"action_horizon is a number of keyposes, a whole number >= 1, got {self.action_horizon!r}"
             )
-        if self.image_size % self.stride:
+        if self.image_size % self.backbone_stride:
             raise ValueError(
-                f"image_size must be a multiple of {self.stride} (the backbone's stride), got {self.image_size}"
+                f"image_size must be a multiple of {self.backbone_stride} (the backbone's stride), "
+                f"got {self.image_size}"
             )
 
     @property
-    def stride(self) -> int:
-        """Image pixels per feature-map cell."""
+    def backbone_stride(self) -> int:
+        """Image pixels per cell of the last stage's feature map."""
         return 32 if self.backbone_maxpool else 16
+
+    @property
+    def stride(self) -> int:
+        """Image pixels per image token's cell (half the backbone's with ``fine_tokens``)."""
+        return self.backbone_stride // 2 if self.fine_tokens else self.backbone_stride
 
     def label_name(self) -> str:
         return "ACT"

@@ -4,6 +4,7 @@ Architecture::
 
     image tokens   each camera (B, 3, H, W) --ResNet (shared by the cameras)--> (B, C, h, w) --1x1--> h*w tokens,
                    2D sine positions and a camera embedding; [token_xyz: + an embedding of the cell's world point]
+                   [fine_tokens: 2h * 2w tokens, 1x1 of stage 3 + the upsampled 1x1 of stage 4]
     encoder        [z, state, instruction, image tokens] (DETR-style: positions added to queries and keys in
                    every layer, post-norm)
     decoder        K learned queries (one per future keypose) attend to themselves and to the encoder's output
@@ -97,8 +98,13 @@ class ResNet(nn.Module):
             cin = w
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.stages(x)[-1]
+
+    def stages(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The third and the last stage's feature maps (strides s / 2 and s)."""
         x = self.maxpool(F.relu(self.bn1(self.conv1(x))))
-        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        c3 = self.layer3(self.layer2(self.layer1(x)))
+        return c3, self.layer4(c3)
 
 
 # -- DETR-style transformer layers ----------------------------------------------------------------------------
@@ -173,6 +179,7 @@ class ACT(WorkspaceBounds, Policy):
         d, k = cfg.dim, cfg.action_horizon
         self.backbone = ResNet(cfg.backbone_widths, cfg.backbone_blocks, cfg.backbone_norm, cfg.backbone_maxpool)
         self.input_proj = nn.Conv2d(cfg.backbone_widths[-1], d, 1)
+        self.fine_proj = nn.Conv2d(cfg.backbone_widths[2], d, 1) if cfg.fine_tokens else None
         self.camera_embed = nn.Embedding(len(cfg.cameras), d)
         self.token_xyz = nn.Sequential(nn.Linear(3, d), nn.ReLU(), nn.Linear(d, d)) if cfg.token_xyz else None
         self.instruction = InstructionEmbedding(cfg.instructions, d)
@@ -221,7 +228,10 @@ class ACT(WorkspaceBounds, Policy):
             )
         b, n = rgb.shape[:2]
         images = (rgb.flatten(0, 1).float() / 255.0 - IMAGENET_MEAN.to(rgb.device)) / IMAGENET_STD.to(rgb.device)
-        feats = self.input_proj(self.backbone(images))  # (B * ncam, D, h, w)
+        c3, c4 = self.backbone.stages(images)
+        feats = self.input_proj(c4)  # (B * ncam, D, h, w)
+        if self.fine_proj is not None:  # one top-down step of a feature pyramid: (B * ncam, D, 2h, 2w)
+            feats = self.fine_proj(c3) + F.interpolate(feats, size=c3.shape[-2:], mode="nearest")
         h, w = feats.shape[-2:]
         tokens = feats.flatten(2).transpose(1, 2).unflatten(0, (b, n))  # (B, ncam, h * w, D)
         pos = sine_2d(h, w, cfg.dim, rgb.device)[None, None] + self.camera_embed.weight[None, :, None]
