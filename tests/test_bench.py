@@ -353,6 +353,21 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     with pytest.raises(ValueError, match=r"evaluated on 1 episodes of handover/base.*give --episodes 1"):
         run_experiment(exp, here, workers=1, progress=False, reuse=[committed], eval_episodes=2)
     part_only = {"workers": 1, "progress": False, "methods": ["3dfa-biroad"]}
+    # evaluated on more of the same held-out range: its first episodes stand for a run evaluated on fewer
+    from biroad.data import eval_episodes
+
+    more = json.loads(committed.read_text())
+    for rec in more["records"]:
+        rec["episodes"].append({"seed": eval_episodes(rec["task"], rec["role_config"], 2)[1], "success": True})
+        rec.pop("success_rate", None)
+    (tmp_path / "more.json").write_text(json.dumps(more))
+    capsys.readouterr()
+    trimmed = run_experiment(exp, here, reuse=[tmp_path / "more.json"], **{**part_only, "progress": True})
+    assert "; the first 1 of its 2 episodes a configuration)" in capsys.readouterr().out
+    for rec in made.records:
+        again = next(r for r in trimmed.records if r.key == rec.key)
+        assert again.episodes == rec.episodes and again.rate == rec.rate
+        assert again.meta["bench"] == {**prov, "episodes_of": 2}
     with pytest.raises(ValueError, match=r"other training settings \(schedule_steps: 2 there, 3 here; steps: 2 there"):
         run_experiment(replace(exp, steps=3), here, reuse=[committed], **part_only)
     # a file written before a config field existed stands for the field's default (the old behaviour), no other

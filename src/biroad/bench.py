@@ -505,15 +505,26 @@ def _reusable(
     missing = [f"{t}/{rc}" for t, rc in need if (t, rc) not in have]
     if missing:
         raise ValueError(f"--reuse {files[0]}: {where} has no records of {', '.join(missing)}")
+    out = []
     for t, rc in need:
-        seeds = [e.get("seed") for e in have[t, rc].episodes or []]
-        if seeds != eval_episodes(t, rc, n_eval):
+        rec = have[t, rc]
+        seeds = [e.get("seed") for e in rec.episodes or []]
+        wanted = eval_episodes(t, rc, n_eval)
+        if len(seeds) > n_eval and seeds[:n_eval] == wanted:
+            # evaluated on more of the same held-out range: its first n_eval episodes are the ones this call would
+            # play (a checkpoint's episode is deterministic), so the record stands for the run, trimmed to them
+            bench = {**rec.meta["bench"], "episodes_of": len(seeds)}
+            rec = replace(
+                rec, episodes=tuple(rec.episodes[:n_eval]), success_rate=None, meta={**rec.meta, "bench": bench}
+            )
+        elif seeds != wanted:
             raise ValueError(
                 f"--reuse {files[0]}: {where} was evaluated on {len(seeds)} episodes of {t}/{rc} (seeds "
                 f"{seeds[:1]}...), this call on the first {n_eval} of the held-out range: give --episodes "
                 f"{len(seeds)} to reuse it, or leave the file out"
             )
-    return [have[k] for k in need]
+        out.append(rec)
+    return out
 
 
 def _train_job(cfg: Any, threads: int) -> float:
@@ -779,6 +790,8 @@ def run_experiment(
                 trained = made.get("trained_commit")
                 code = f"trained by {trained}" if trained else "trained before runs recorded their code"
                 code += f", evaluated by {made.get('commit')}"
+                if made.get("episodes_of"):
+                    code += f"; the first {n_eval} of its {made['episodes_of']} episodes a configuration"
                 say(f"-- {label} at {comp}{_seed_note(seed, seeds)}: reused (run {key}, {code})")
                 reused[key] = recs
                 continue
