@@ -8,7 +8,14 @@ import pytest
 import torch
 
 from biroad.policies import Policy, get_policy, list_policies, make_policy, register_policy
-from biroad.policies.base import REQUIRED_PRESETS, DataSpec, TrainDefaults, policy_label
+from biroad.policies.base import (
+    REQUIRED_PRESETS,
+    DataSpec,
+    TrainDefaults,
+    check_field_types,
+    inference_config,
+    policy_label,
+)
 from biroad.policies.checkpoint import load_policy, save_policy
 from tests.helpers import INSTRUCTIONS, fitted, synthetic_batch
 
@@ -123,3 +130,29 @@ def test_an_unknown_config_field_is_refused_with_the_fields_there_are():
         get_policy("pi0").make_config("debug", biroad_placement="late")
     with pytest.raises(ValueError, match=r"'embeding_dim' \(did you mean 'embedding_dim'\?\)"):
         make_policy("flow_actor", "debug", embeding_dim=8)
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_every_preset_value_is_of_its_fields_declared_kind(name):
+    entry = get_policy(name)
+    for preset in entry.presets:
+        config = entry.make_config(preset)
+        check_field_types(type(config), {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}, name)
+
+
+def test_a_config_value_of_the_wrong_kind_is_refused_with_the_spelling_that_works():
+    # --set reads JSON: the Python spelling False arrives as the string 'False', which is truthy
+    with pytest.raises(ValueError, match=r"'biroad_shared' takes true or false \(lower case.*got 'False' \(str\)"):
+        get_policy("flow_actor").make_config("debug", biroad_shared="False")
+    with pytest.raises(ValueError, match=r"'embedding_dim' takes a whole number, got 8.5"):
+        make_policy("flow_actor", "debug", embedding_dim=8.5)
+    config = get_policy("flow_actor").make_config("debug")
+    with pytest.raises(ValueError, match=r"'flow_steps' takes a whole number, got '10' \(str\)"):
+        inference_config("flow_actor", config, {"flow_steps": "10"})
+    with pytest.raises(ValueError, match=r"'flow_noise' takes a number, got True"):
+        inference_config("flow_actor", config, {"flow_noise": True})
+    # what fits is taken: a whole number for a float field, None for an optional one, a list for a tuple
+    assert inference_config("flow_actor", config, {"flow_noise": 0}).flow_noise == 0
+    built = get_policy("pi0").make_config("debug", biroad="biroad", biroad_layers=[0], pretrained=None)
+    assert tuple(built.biroad_layers) == (0,)
+    assert get_policy("flow_actor").make_config("debug", biroad_shared=False).biroad_shared is False

@@ -40,6 +40,8 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import types
+import typing
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
@@ -200,6 +202,7 @@ class PolicyEntry:
             raise ValueError(
                 f"policy {self.name!r} has no config fields {', '.join(hints)}; its fields: {', '.join(fields)}"
             )
+        check_field_types(self.config, overrides, f"policy {self.name!r}")
         return self.presets[preset](**overrides)
 
     def training_defaults(self, preset: str) -> TrainDefaults:
@@ -315,6 +318,7 @@ def inference_config(name: str, config: Any, settings: Mapping[str, Any] | None)
             f"evaluation may change only the inference settings of {name!r} ({allowed}); {wrong} "
             "belong to the trained architecture (train another model with 'biroad train --set' to change them)"
         )
+    check_field_types(type(config), settings, f"policy {name!r}")
     try:
         return dataclasses.replace(config, **settings)
     except (TypeError, ValueError) as e:
@@ -325,6 +329,42 @@ def with_inference(policy: Policy, settings: Mapping[str, Any] | None) -> Policy
     """Set inference-time config fields of a built policy (``inference_config``). Returns the policy."""
     policy.config = inference_config(policy.name, policy.config, settings)
     return policy
+
+
+_SPELLING = {bool: "true or false", int: "a whole number", float: "a number", str: "a string"}
+
+
+def _accepts(hint: Any, value: Any) -> bool | None:
+    """Whether ``value`` fits the annotation ``hint``; ``None`` where the check does not judge that type."""
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        return isinstance(value, (tuple, list))
+    if origin in (typing.Union, types.UnionType):
+        verdicts = [True if a is type(None) and value is None else _accepts(a, value) for a in typing.get_args(hint)]
+        return None if None in verdicts else any(verdicts)
+    return None
+
+
+def check_field_types(cls: type, values: Mapping[str, Any], owner: str) -> None:
+    """Refuse a config value of the wrong kind before it is set, with the field's type and the spelling that
+    works: ``--set`` reads values as JSON, so ``biroad_shared=False`` arrives as the string ``'False'``,
+    which is truthy and would otherwise set the field silently."""
+    hints = typing.get_type_hints(cls)
+    for key, value in values.items():
+        hint = hints.get(key)
+        if hint is None or _accepts(hint, value) is not False:
+            continue
+        want = _SPELLING.get(hint, getattr(hint, "__name__", None) or str(hint))
+        extra = " (lower case, as JSON spells them)" if hint is bool else ""
+        raise ValueError(f"{owner}: config field {key!r} takes {want}{extra}, got {value!r} ({type(value).__name__})")
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
