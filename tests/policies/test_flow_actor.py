@@ -217,11 +217,11 @@ def test_inference_settings_change_how_it_predicts_and_nothing_else():
         with_inference(policy, {"embedding_dim": 8})
     with pytest.raises(ValueError, match="flow_noise must be 0 or more"):
         with_inference(policy, {"flow_noise": -1.0})
-    for steps in (0, 2.5):
-        with pytest.raises(ValueError, match="flow_steps must be a whole number of at least 1"):
+    with pytest.raises(ValueError, match="flow_steps must be a whole number of at least 1"):
+        with_inference(policy, {"flow_steps": 0})
+    for steps in (2.5, "many"):  # the wrong kind, refused before the config is built
+        with pytest.raises(ValueError, match="'flow_steps' takes a whole number"):
             with_inference(policy, {"flow_steps": steps})
-    with pytest.raises(ValueError, match="inference settings"):
-        with_inference(policy, {"flow_steps": "many"})
     assert (policy.config.flow_steps, policy.config.flow_noise) == (4, 0.5)  # a refused setting changes nothing
     with pytest.raises(ValueError, match="not fields of"):
         register_policy(
