@@ -368,6 +368,12 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
         again = next(r for r in trimmed.records if r.key == rec.key)
         assert again.episodes == rec.episodes and again.rate == rec.rate
         assert again.meta["bench"] == {**prov, "episodes_of": 2}
+    # the same run's records in two files (two studies' files share it) are taken once; different ones are refused
+    shutil.copy(committed, tmp_path / "copy.json")
+    twice = run_experiment(exp, here, reuse=[committed, tmp_path / "copy.json"], **part_only)
+    assert sorted(r.key for r in twice.records) == sorted(r.key for r in made.records)
+    with pytest.raises(ValueError, match=r"is in \S*committed.json and \S*more.json, with different records; give one"):
+        run_experiment(exp, here, reuse=[committed, tmp_path / "more.json"], **part_only)
     with pytest.raises(ValueError, match=r"other training settings \(schedule_steps: 2 there, 3 here; steps: 2 there"):
         run_experiment(replace(exp, steps=3), here, reuse=[committed], **part_only)
     # a file written before a config field existed stands for the field's default (the old behaviour), no other

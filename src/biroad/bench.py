@@ -472,9 +472,11 @@ def _reusable(
             )
         return None
     files = sorted({f for _, f in hits})
-    if len(files) > 1:
-        raise ValueError(f"--reuse: {where} is in {' and '.join(files)}; give one of them")
-    recs = [r for r, _ in hits]
+    by_file = {f: {(r.task, r.role_config): r for r, g in hits if g == f} for f in files}
+    if any(by_file[f] != by_file[files[0]] for f in files[1:]):
+        raise ValueError(f"--reuse: {where} is in {' and '.join(files)}, with different records; give one of them")
+    # the same records in several files (a run shared by two studies' files) are one run's: take them once
+    recs = list(by_file[files[0]].values())
     # a field the file predates counts as its default (the code that made the file behaved so); a pool has none
     defaults = {**_added_field_defaults(want["train"]["policy"]), "pool": {}}
     for rec in recs:
