@@ -303,6 +303,11 @@ def test_a_part_trains_the_runs_of_the_whole_and_keeps_its_tables_apart(tmp_path
     part = Results.load(folder / "parts" / "3dfa-biroad-2_1" / "results.json")
     assert part.methods() == ["3DFA + BiRoAD"] and (folder / "parts" / "3dfa-biroad-2_1" / "report").is_dir()
     assert not (folder / "results.json").exists()  # the whole's tables are not written by a part
+    # the same part on other seeds keeps its own tables beside it, not over it
+    run_experiment(exp, tmp_path, workers=1, progress=False, methods=["3dfa-biroad"], seeds=(1,))
+    assert Results.load(folder / "parts" / "3dfa-biroad-2_1-seed1" / "results.json").records[0].train_seed == 1
+    assert {r.train_seed for r in Results.load(folder / "parts" / "3dfa-biroad-2_1" / "results.json").records} == {0}
+    capsys.readouterr()
     ckpts = folder / "runs" / "3dfa-biroad-2_1" / "checkpoints"
     before = {p: p.stat().st_mtime_ns for p in ckpts.rglob("*") if p.is_file()}
     whole = run_experiment(exp, tmp_path, workers=1, progress=True)

@@ -14,7 +14,8 @@ Each experiment writes into ``<root>/<name>/``::
                           record's ``train_seconds`` is the run's own time instead (its last checkpoint's, summed
                           over the sessions it was trained in, ``Trainer.trained_seconds``)
     parts/<part>/         results.json and report/ of a part (``methods``, ``compositions``: ``biroad bench NAME
-                          --methods dp3 act --compositions 50_50``), whose runs are the whole experiment's
+                          --methods dp3 act --compositions 50_50``), whose runs are the whole experiment's; on
+                          seeds other than the experiment's the part's name ends in them (``...-seed0+1``)
 
 Trainings run one after another, or ``jobs`` at a time in separate processes that share the cores
 (``biroad bench NAME --jobs N``): a small model uses a few cores better side by side than through one
@@ -840,6 +841,8 @@ def run_experiment(
     part = selection.name.partition(":")[2] if selection else ""
     if set(tasks) != set(exp.tasks or list_tasks()):
         part = f"{part or 'all'}-{'+'.join(tasks)}"
+    if part and seeds != (exp.seed,):  # a part on other seeds keeps its own tables: seed 1's beside seeds 0 and 1's
+        part = f"{part}-seed{'+'.join(map(str, seeds))}"
     tables = folder / "parts" / part if part else folder
     tables.mkdir(parents=True, exist_ok=True)
     combined.save(tables / "results.json", overwrite=True)  # rebuilt from the evaluation records
