@@ -151,6 +151,10 @@ def test_a_config_value_of_the_wrong_kind_is_refused_with_the_spelling_that_work
         inference_config("flow_actor", config, {"flow_steps": "10"})
     with pytest.raises(ValueError, match=r"'flow_noise' takes a number, got True"):
         inference_config("flow_actor", config, {"flow_noise": True})
+    with pytest.raises(ValueError, match=r"'biroad_hidden_dim' takes a whole number or null, got '64' \(str\)"):
+        get_policy("pi0").make_config("debug", biroad_hidden_dim="64")
+    with pytest.raises(ValueError, match=r"'biroad_layers' takes a list or null, got 0 \(int\)"):
+        get_policy("pi0").make_config("debug", biroad_layers=0)
     # what fits is taken: a whole number for a float field, None for an optional one, a list for a tuple
     assert inference_config("flow_actor", config, {"flow_noise": 0}).flow_noise == 0
     built = get_policy("pi0").make_config("debug", biroad="biroad", biroad_layers=[0], pretrained=None)

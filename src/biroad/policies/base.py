@@ -348,9 +348,20 @@ def _accepts(hint: Any, value: Any) -> bool | None:
     if origin is tuple:
         return isinstance(value, (tuple, list))
     if origin in (typing.Union, types.UnionType):
-        verdicts = [True if a is type(None) and value is None else _accepts(a, value) for a in typing.get_args(hint)]
+        verdicts = [value is None if a is type(None) else _accepts(a, value) for a in typing.get_args(hint)]
         return None if None in verdicts else any(verdicts)
     return None
+
+
+def _kind(hint: Any) -> str:
+    """What ``hint`` takes, in words (``int | None``: "a whole number or null")."""
+    if hint is type(None):
+        return "null"
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return " or ".join(_kind(a) for a in typing.get_args(hint))
+    if typing.get_origin(hint) is tuple:
+        return "a list"
+    return _SPELLING.get(hint, getattr(hint, "__name__", None) or str(hint))
 
 
 def check_field_types(cls: type, values: Mapping[str, Any], owner: str) -> None:
@@ -362,9 +373,10 @@ def check_field_types(cls: type, values: Mapping[str, Any], owner: str) -> None:
         hint = hints.get(key)
         if hint is None or _accepts(hint, value) is not False:
             continue
-        want = _SPELLING.get(hint, getattr(hint, "__name__", None) or str(hint))
         extra = " (lower case, as JSON spells them)" if hint is bool else ""
-        raise ValueError(f"{owner}: config field {key!r} takes {want}{extra}, got {value!r} ({type(value).__name__})")
+        raise ValueError(
+            f"{owner}: config field {key!r} takes {_kind(hint)}{extra}, got {value!r} ({type(value).__name__})"
+        )
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
