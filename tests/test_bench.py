@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from biroad import sim
-from biroad.bench import EXPERIMENTS, FLOW, FLOW_BIROAD, Experiment, run_experiment
+from biroad.bench import EXPERIMENTS, FLOW, FLOW_BIROAD, Experiment, MethodSpec, run_experiment
 from biroad.data import StoreError, open_dataset
 from biroad.eval.results import Results
 
@@ -88,14 +88,34 @@ def test_trainings_side_by_side_finish_every_run(tmp_path, capsys):
     res = run_experiment(exp, tmp_path, workers=1, progress=True, jobs=2)
     out = capsys.readouterr().out
     assert "2 trainings, 2 at a time" in out and out.count("   trained 3DFA") == 2
+    # both trained side by side: the last one left is evaluated after them, on every core
+    assert "FAILED" not in out and "failed" not in out
     folder = tmp_path / "tiny"
     for key in ("3dfa-2_1", "3dfa-biroad-2_1"):
         assert json.loads((folder / "runs" / key / "last.json").read_text())["step"] == 2
+        assert len((folder / "eval" / key / "episodes.jsonl").read_text().splitlines()) == 2  # played once each
     assert res.methods() == ["3DFA", "3DFA + BiRoAD"] and all(r.episodes for r in res.records)
     timings = json.loads((folder / "timings.json").read_text())
     assert {"train/3dfa-2_1", "train/3dfa-biroad-2_1", "wall"} <= set(timings)
     run_experiment(exp, tmp_path, workers=1, progress=True, jobs=2)  # finished: nothing is trained again
     assert "-- train" not in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_run_trained_while_others_train_is_evaluated_on_the_cores_it_leaves(tmp_path, capsys):
+    # three trainings two at a time: the first two, trained while another still trains, are evaluated in the
+    # trainings' pool; the last is evaluated after it; every episode is played once and the tables are whole
+    exp = Experiment(**{**TINY, "methods": (FLOW, FLOW_BIROAD, MethodSpec(oversample=True))})
+    res = run_experiment(exp, tmp_path, workers=2, progress=True, jobs=2)
+    out = capsys.readouterr().out
+    assert "3 trainings, 2 at a time" in out and "evaluated on the cores it leaves" in out
+    assert out.count("beside the trainings") == 2 and "FAILED" not in out and "failed" not in out
+    folder = tmp_path / "tiny"
+    for key in ("3dfa-2_1", "3dfa-biroad-2_1", "3dfa-minority-oversampling-2_1"):
+        assert len((folder / "eval" / key / "episodes.jsonl").read_text().splitlines()) == 2, key
+    assert len(res.methods()) == 3 and all(len(r.episodes) == 1 for r in res.records)
+    timings = json.loads((folder / "timings.json").read_text())
+    assert all(f"eval/{k}" in timings for k in ("3dfa-2_1", "3dfa-biroad-2_1", "3dfa-minority-oversampling-2_1"))
 
 
 @pytest.mark.slow

@@ -20,7 +20,9 @@ Each experiment writes into ``<root>/<name>/``::
 Trainings run one after another, or ``jobs`` at a time in separate processes that share the cores
 (``biroad bench NAME --jobs N``): a small model uses a few cores better side by side than through one
 training's threads (docs/policies.md). The thread count changes float rounding, so a run is reproducible
-for a given ``jobs``, not across values of it.
+for a given ``jobs``, not across values of it. With ``jobs``, a run trained while others still train is evaluated
+in the same pool, on the cores it leaves; the last ones after the pool, on every core (an episode's policy runs
+on one thread wherever it is played, so its outcome does not depend on where).
 
 Every stage resumes: collection and evaluation continue where they stopped, a finished training run is
 skipped and an unfinished one resumed. Running the same command again therefore only does what is
@@ -542,32 +544,62 @@ def _train_job(cfg: Any, threads: int) -> float:
     return time.perf_counter() - t0
 
 
-def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say) -> None:
+def _eval_job(ecfg: Any) -> float:
+    """A finished run's evaluation in a process of the trainings' pool (``jobs > 1``); returns its seconds."""
+    from biroad.eval.rollout import evaluate
+
+    t0 = time.perf_counter()
+    evaluate(ecfg)  # each runner on one thread (``rollout._load_runner``), as everywhere
+    return time.perf_counter() - t0
+
+
+def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say, evals: dict[str, Any] | None = None) -> None:
+    """Train ``todo`` ``jobs`` at a time. ``evals`` (run key -> its ``EvalConfig``): a run trained while others
+    still train is evaluated in the same pool, behind every training still waiting, so the cores it leaves are not
+    idle while the last ones train; its episodes are on disk for the caller's ``evaluate`` to find. Runs trained
+    when no other is left are for the caller, which evaluates them on every core; so is a failed evaluation here
+    (the caller plays what is missing)."""
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     jobs = min(jobs, len(todo))
     threads = max(1, cores // jobs)
-    say(f"   {len(todo)} trainings, {jobs} at a time, {threads} thread(s) each")
+    evals = evals or {}
+    also = "; a run trained while others train is evaluated on the cores it leaves" if evals else ""
+    say(f"   {len(todo)} trainings, {jobs} at a time, {threads} thread(s) each{also}")
     with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
-        futures = {
-            pool.submit(_train_job, replace(tcfg, progress=False), threads): (label, key, comp, tcfg.seed, run_dir)
+        pending = {
+            pool.submit(_train_job, replace(tcfg, progress=False), threads): ("train", label, key, comp, tcfg.seed)
             for label, key, comp, _, run_dir, tcfg in todo
         }
+        run_dirs = {key: run_dir for _, key, _, _, run_dir, _ in todo}
         failed = []
-        for fut in as_completed(futures):
-            label, key, comp, seed, run_dir = futures[fut]
-            try:
-                seconds = fut.result()
-            except Exception as e:  # say so now; the others train on, then the bench stops
-                failed.append(f"{label} at {comp}, seed {seed}: {e}")
-                say(f"   training {label} at {comp}, seed {seed} FAILED: {e} (the others go on)")
-                continue
-            timings.add(f"train/{key}", seconds)
-            run_seconds = _run_seconds(run_dir)
-            took = f"{run_seconds / 60:.1f} min" if run_seconds is not None else f"{seconds / 60:.1f} min this call"
-            say(f"   trained {label} at {comp}, seed {seed}, in {took}")
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                stage, label, key, comp, seed = pending.pop(fut)
+                what = f"{label} at {comp}, seed {seed}"
+                try:
+                    seconds = fut.result()
+                except Exception as e:  # say so now; the others go on
+                    if stage == "train":  # then the bench stops
+                        failed.append(f"{what}: {e}")
+                        say(f"   training {what} FAILED: {e} (the others go on)")
+                    else:  # the caller evaluates it again, where the error stops the bench
+                        say(f"   evaluating {what} beside the trainings failed: {e} (tried again after them)")
+                    continue
+                timings.add(f"{stage}/{key}", seconds)
+                if stage == "eval":
+                    say(f"   evaluated {what} in {seconds / 60:.1f} min, beside the trainings")
+                    continue
+                run_seconds = _run_seconds(run_dirs[key])
+                took = f"{run_seconds / 60:.1f} min" if run_seconds is not None else f"{seconds / 60:.1f} min this call"
+                say(f"   trained {what} in {took}")
+                training = any(st[0] == "train" and not f.done() for f, st in pending.items())
+                if key in evals and training:  # the last ones are evaluated after the pool, on every core
+                    ecfg = replace(evals[key], workers=max(1, min(evals[key].workers, threads)), progress=False)
+                    pending[pool.submit(_eval_job, ecfg)] = ("eval", label, key, comp, seed)
     if failed:
         raise RuntimeError("trainings failed: " + "; ".join(failed))
 
@@ -802,13 +834,22 @@ def run_experiment(
             what = label if tcfg.tasks == tasks else f"{label} on {', '.join(tcfg.tasks)}"
             say(f"-- train {what} at {comp}{_seed_note(seed, seeds)} ({total} steps, {exp.preset} preset)")
             todo.append(plan[:6])
+    where_to = _eval_options(workers, progress, backend, ray_address)
+
+    def eval_config(plan: tuple) -> EvalConfig:
+        label, _, comp, seed, run_dir, _, eval_dir, eval_tasks = plan
+        return EvalConfig(
+            str(run_dir), str(eval_dir), eval_tasks, n_eval, method=label, composition=comp, train_seed=seed, **where_to
+        )
+
     if jobs > 1 and len(todo) > 1:
-        _train_side_by_side(todo, jobs, timings, say)
+        # on this machine's processes, each run trained here is evaluated in the trainings' pool once trained
+        evals = {plan[1]: eval_config(plan) for plan in plans if plan[1] not in reused} if backend == "process" else {}
+        _train_side_by_side(todo, jobs, timings, say, evals)
     else:
         for _, key, _, _, run_dir, tcfg in todo:
             timed(f"train/{key}", lambda tcfg=tcfg, run_dir=run_dir: train(tcfg, resume=_done_steps(run_dir) > 0))
     combined = Results(tasks=list(tasks))
-    where_to = _eval_options(workers, progress, backend, ray_address)
     spent = timings.add()
 
     def add(rec: Any, meta: dict[str, Any]) -> None:
@@ -822,7 +863,8 @@ def run_experiment(
             meta=meta,
         )
 
-    for label, key, comp, seed, run_dir, _, eval_dir, eval_tasks in plans:
+    for plan in plans:
+        label, key, comp, seed, run_dir, _, eval_dir, eval_tasks = plan
         if key in reused:
             for rec in reused[key]:
                 add(rec, dict(rec.meta))  # as it was made, its provenance included
@@ -830,9 +872,7 @@ def run_experiment(
         resolve_checkpoint(run_dir)
         where = "per family" if eval_tasks == tasks else f"of {', '.join(eval_tasks)}"
         say(f"-- evaluate {label} at {comp}{_seed_note(seed, seeds)} ({n_eval} + {n_eval} episodes {where})")
-        ecfg = EvalConfig(
-            str(run_dir), str(eval_dir), eval_tasks, n_eval, method=label, composition=comp, train_seed=seed, **where_to
-        )
+        ecfg = eval_config(plan)
         res = timed(f"eval/{key}", lambda ecfg=ecfg: evaluate(ecfg))
         made = _bench_meta(name, run_dir, eval_dir, provenance[key], spent, pool_platforms)  # config.json read once
         for rec in res.records:
