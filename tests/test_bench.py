@@ -104,12 +104,13 @@ def test_trainings_side_by_side_finish_every_run(tmp_path, capsys):
 @pytest.mark.slow
 def test_a_run_trained_while_others_train_is_evaluated_on_the_cores_it_leaves(tmp_path, capsys):
     # three trainings two at a time: the first two, trained while another still trains, are evaluated in the
-    # trainings' pool; the last is evaluated after it; every episode is played once and the tables are whole
+    # trainings' pool; the last there too if the second's evaluation still plays, else after it; every episode is
+    # played once and the tables are whole
     exp = Experiment(**{**TINY, "methods": (FLOW, FLOW_BIROAD, MethodSpec(oversample=True))})
     res = run_experiment(exp, tmp_path, workers=2, progress=True, jobs=2)
     out = capsys.readouterr().out
     assert "3 trainings, 2 at a time" in out and "evaluated on the cores it leaves" in out
-    assert out.count("beside the trainings") == 2 and "FAILED" not in out and "failed" not in out
+    assert out.count("beside the trainings") in (2, 3) and "FAILED" not in out and "failed" not in out
     folder = tmp_path / "tiny"
     for key in ("3dfa-2_1", "3dfa-biroad-2_1", "3dfa-minority-oversampling-2_1"):
         assert len((folder / "eval" / key / "episodes.jsonl").read_text().splitlines()) == 2, key

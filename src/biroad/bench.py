@@ -20,9 +20,10 @@ Each experiment writes into ``<root>/<name>/``::
 Trainings run one after another, or ``jobs`` at a time in separate processes that share the cores
 (``biroad bench NAME --jobs N``): a small model uses a few cores better side by side than through one
 training's threads (docs/policies.md). The thread count changes float rounding, so a run is reproducible
-for a given ``jobs``, not across values of it. With ``jobs``, a run trained while others still train is evaluated
-in the same pool, on the cores it leaves; the last ones after the pool, on every core (an episode's policy runs
-on one thread wherever it is played, so its outcome does not depend on where).
+for a given ``jobs``, not across values of it. With ``jobs``, a run trained while the pool is still busy
+(trainings, or another run's evaluation) is evaluated in it, on the cores it leaves; the last one after the
+pool, on every core (an episode's policy runs on one thread wherever it is played, so its outcome does not
+depend on where).
 
 Every stage resumes: collection and evaluation continue where they stopped, a finished training run is
 skipped and an unfinished one resumed. Running the same command again therefore only does what is
@@ -554,11 +555,12 @@ def _eval_job(ecfg: Any) -> float:
 
 
 def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say, evals: dict[str, Any] | None = None) -> None:
-    """Train ``todo`` ``jobs`` at a time. ``evals`` (run key -> its ``EvalConfig``): a run trained while others
-    still train is evaluated in the same pool, behind every training still waiting, so the cores it leaves are not
-    idle while the last ones train; its episodes are on disk for the caller's ``evaluate`` to find. Runs trained
-    when no other is left are for the caller, which evaluates them on every core; so is a failed evaluation here
-    (the caller plays what is missing)."""
+    """Train ``todo`` ``jobs`` at a time. ``evals`` (run key -> its ``EvalConfig``): a run trained while the pool
+    is still busy (others train or wait to, or a run is evaluated there) is evaluated in the same pool, behind every
+    training still waiting, so the cores it leaves are not idle while the last ones train or while another run is
+    evaluated; its episodes are on disk for the caller's ``evaluate`` to find. The run trained when nothing else is
+    left in the pool is for the caller, which evaluates it on every core; so is a failed evaluation here (the caller
+    plays what is missing)."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -596,8 +598,8 @@ def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say, evals: di
                 run_seconds = _run_seconds(run_dirs[key])
                 took = f"{run_seconds / 60:.1f} min" if run_seconds is not None else f"{seconds / 60:.1f} min this call"
                 say(f"   trained {what} in {took}")
-                training = any(st[0] == "train" and not f.done() for f, st in pending.items())
-                if key in evals and training:  # the last ones are evaluated after the pool, on every core
+                busy = any(not f.done() for f in pending)  # others train, wait to, or are evaluated here
+                if key in evals and busy:  # the last one, with the pool idle, is evaluated after it on every core
                     ecfg = replace(evals[key], workers=max(1, min(evals[key].workers, threads)), progress=False)
                     pending[pool.submit(_eval_job, ecfg)] = ("eval", label, key, comp, seed)
     if failed:
