@@ -568,7 +568,7 @@ def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say, evals: di
     jobs = min(jobs, len(todo))
     threads = max(1, cores // jobs)
     evals = evals or {}
-    also = "; a run trained while others train is evaluated on the cores it leaves" if evals else ""
+    also = "; a run trained while the pool is busy is evaluated on the cores it leaves" if evals else ""
     say(f"   {len(todo)} trainings, {jobs} at a time, {threads} thread(s) each{also}")
     with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
         pending = {
