@@ -85,16 +85,30 @@ def _platform_base() -> dict[str, str | None]:
     return info
 
 
-def _cpu_model() -> str | None:
+def _cpu_model(cpuinfo: str | None = None) -> str | None:
     """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform.processor()``): libraries such as MKL take
-    other code paths on another vendor's CPU at the same instruction set."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.partition(":")[2].strip() or None
-    except OSError:
-        pass
-    return platform.processor() or None
+    other code paths on another vendor's CPU at the same instruction set. With the family and model numbers where
+    the file gives them (``AMD EPYC (family 26, model 2)``): a virtual machine's name is often the vendor's line
+    alone, and two generations under one name round differently (two AMD EPYC AVX-512 machines, families 25 and
+    26, gave the same trained weights and other last digits of a distance in the simulator: measured)."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return platform.processor() or None
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        if not key.strip():  # a blank line ends the first CPU's block: every core's is the same
+            if fields:
+                break
+            continue
+        fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name") or None
+    if name is None:
+        return platform.processor() or None
+    family, model = fields.get("cpu family"), fields.get("model")
+    return f"{name} (family {family}, model {model})" if family and model else name
 
 
 def note_platform(platforms: list | None, *, with_torch: bool = True) -> list[dict[str, str | None]]:
