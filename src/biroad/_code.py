@@ -89,8 +89,9 @@ def _cpu_model(cpuinfo: str | None = None) -> str | None:
     """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform.processor()``): libraries such as MKL take
     other code paths on another vendor's CPU at the same instruction set. With the family and model numbers where
     the file gives them (``AMD EPYC (family 26, model 2)``): a virtual machine's name is often the vendor's line
-    alone, and two generations under one name round differently (two AMD EPYC AVX-512 machines, families 25 and
-    26, gave the same trained weights and other last digits of a distance in the simulator: measured)."""
+    alone, and two machines under one name can round differently (two AMD EPYC AVX-512 machines, one of family 26,
+    the other's not recorded, gave the same trained weights and other last digits of a distance in the simulator:
+    measured)."""
     if cpuinfo is None:
         try:
             cpuinfo = Path("/proc/cpuinfo").read_text()
