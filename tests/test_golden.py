@@ -11,9 +11,9 @@ Floating-point results are only bit-identical on the same PyTorch build, CPU ins
 AVX-512 machines of the same PyTorch build, one an AMD EPYC, trained the same code to other weights: measured), and
 with numpy at the same SIMD level (the simulator's episodes). Two AMD EPYC AVX-512 machines of one name (one of CPU
 family 26, the other's family not recorded) trained the same weights and played the same episodes, and the
-closed-loop drift's distances differed in their last digits (measured): the CPU model is recorded with its family and model
-numbers. The file records the platform, and on another platform the test is skipped with the reason (it cannot tell
-a refactor's change from the platform's there).
+closed-loop drift's distances differed in their last digits (measured): the CPU model is recorded with its family
+and model numbers. The file records the platform, and on another platform the test is skipped with the reason (it
+cannot tell a refactor's change from the platform's there).
 """
 
 from __future__ import annotations
