@@ -616,3 +616,14 @@ def test_mirrored_base_episodes_match_the_reversed_distribution(pool):
     reversed_ = a[cfg == 1]
     # per arm, the mean position of mirrored base keyposes is that of reversed keyposes
     np.testing.assert_allclose(mirrored[..., :3].mean(axis=0), reversed_[..., :3].mean(axis=0), atol=0.05)
+
+
+def test_the_mirror_keeps_a_samples_configuration_a_scalar_of_its_kind():
+    # a mirrored sample's role_config was a 0-d array where the others' is a scalar: collating them warned
+    from biroad.data.augment import mirror
+
+    sample = {"role_config": np.int8(0), "proprio": np.zeros((3, 2, 8), np.float32), "roles": np.array([0, 1])}
+    out = mirror(sample, ("front",))
+    assert type(out["role_config"]) is np.int8 and out["role_config"] == 1
+    batch = mirror({**sample, "role_config": np.array([0, 1], np.int8)}, ("front",))["role_config"]
+    assert batch.tolist() == [1, 0] and batch.dtype == np.int8

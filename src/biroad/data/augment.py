@@ -108,5 +108,6 @@ def mirror(sample: dict[str, Any], cameras: Sequence[str]) -> dict[str, Any]:
     if "roles" in sample:
         out["roles"] = sample["roles"][::-1].copy()
     if "role_config" in sample:
-        out["role_config"] = np.asarray(1 - sample["role_config"], dtype=np.asarray(sample["role_config"]).dtype)
+        rc = np.asarray(sample["role_config"])
+        out["role_config"] = np.asarray(1 - rc, dtype=rc.dtype)[()]  # a scalar stays a scalar (the collate)
     return out
