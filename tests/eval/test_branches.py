@@ -56,6 +56,14 @@ def test_analyze_branches_of_a_trained_run(tiny_biroad_run, tiny_store, tmp_path
     table = branch_tables([a])
     assert "| Base-role |" in table and "Antisymmetric features, task average" in table
     assert "Control: input difference" in table
+    assert a.step == json.loads((tiny_biroad_run / "best.json").read_text())["step"]  # the run's best checkpoint
+    # two checkpoints of one method and composition: a column each, told apart by the seed, then by the step
+    later = BranchAnalysis(**{**a.to_json(), "step": a.step + 6000})
+    other_seed = BranchAnalysis(**{**a.to_json(), "train_seed": a.train_seed + 1})
+    heads = [branch_tables(pair).splitlines()[0] for pair in ([a, later], [a, other_seed])]
+    assert f"{a.method}, 3:3, step {a.step:,} α_A" in heads[0] and f"step {a.step + 6000:,} α_A" in heads[0]
+    assert f", seed {a.train_seed} α_A" in heads[1] and f", seed {a.train_seed + 1} α_A" in heads[1]
+    assert "step" not in heads[1]
     old = BranchAnalysis(**{**a.to_json(), "probes": {"handover": {"symmetric": 0.5, "antisymmetric": 0.9}}})
     old.probe_mean = {"symmetric": 0.5, "antisymmetric": 0.9}  # written before the control probe existed
     assert "90.0% / 50.0% / –" in branch_tables([old])

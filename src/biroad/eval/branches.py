@@ -53,6 +53,7 @@ class BranchAnalysis:
     probes: dict[str, dict[str, float]]  # task -> {"symmetric", "antisymmetric", "difference"}: accuracy (0..1)
     probe_mean: dict[str, float] = field(default_factory=dict)  # task-averaged
     train_seed: int = 0  # the run's training seed (files written before it was recorded: read as 0)
+    step: int | None = None  # the checkpoint's training step (files written before it was recorded: None)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -231,6 +232,7 @@ def analyze_branches(
         probes=probes,
         probe_mean={k: float(np.mean([p[k] for p in probes.values()])) for k in PROBES},
         train_seed=int(info["seed"]),
+        step=None if info["step"] is None else int(info["step"]),
     )
 
 
@@ -261,6 +263,17 @@ def branch_tables(analyses: list[BranchAnalysis]) -> str:
 
 
 def _column(a: BranchAnalysis, analyses: list[BranchAnalysis]) -> str:
+    """A column's name: the composition, with as much more as tells it from the others (the method, the training
+    seed, the checkpoint's step), so that two checkpoints of one method and composition get two names."""
     comp = a.composition.replace("_", ":")
     same = [b for b in analyses if b.composition == a.composition]
-    return comp if len(same) == 1 else f"{a.method}, {comp}"
+    if len(same) == 1:
+        return comp
+    name = f"{a.method}, {comp}"
+    same = [b for b in same if b.method == a.method]
+    if len({b.train_seed for b in same}) > 1:
+        name += f", seed {a.train_seed}"
+        same = [b for b in same if b.train_seed == a.train_seed]
+    if len(same) > 1 and a.step is not None:
+        name += f", step {a.step:,}"
+    return name
