@@ -242,6 +242,42 @@ def test_an_experiments_parts_read_as_one(tmp_path, capsys):
     assert "both hold" in err and str(paths[0]) in err and "other.json" in err
 
 
+def test_a_seed_of_a_file_is_read_beside_another_files_other_seed(tmp_path, capsys):
+    """``FILE@SEEDS``: seed 0 of a two-seed file beside a file whose seed 1 was trained again (another pool) decides
+    as the two seeds do, where the two whole files are refused (both hold seed 1); the page links the file and
+    says which seed it read."""
+    whole = _main(0.1, 0.25)
+    whole.save(tmp_path / "two_seeds.json")
+    again = Results([r for r in whole.records if r.train_seed == 1])
+    for rec in again.records:
+        rec.meta["bench"] = {"pool": {"train": "f" * 64}}  # seed 1 again, on another pool
+    again.save(tmp_path / "seed1.json")
+    picked = Results.load(f"{tmp_path / 'two_seeds.json'}@0")
+    assert {r.train_seed for r in picked.records} == {0} and picked.methods() == whole.methods()
+    assert len(picked) == len(whole) // 2
+    both = Results.load_all([f"{tmp_path / 'two_seeds.json'}@0", tmp_path / "seed1.json"])
+    a, b = evaluate_claims(main_flow=whole), evaluate_claims(main_flow=both)
+    assert [(f.value, f.ci) for v in a for f in v.findings] == [(f.value, f.ci) for v in b for f in v.findings]
+    out = tmp_path / "docs" / "claims.md"
+    out.parent.mkdir()
+    args = ["claims", "--main-flow", f"{tmp_path / 'two_seeds.json'}@0", str(tmp_path / "seed1.json"), "--out"]
+    assert main([*args, str(out)]) == 0
+    page = out.read_text()
+    assert "[two_seeds.json, seed 0](../two_seeds.json)" in page and "[seed1.json](../seed1.json)" in page
+    assert "two_seeds.json@0" in page.splitlines()[2]  # the command as given
+    capsys.readouterr()
+    assert main(["claims", "--main-flow", str(tmp_path / "two_seeds.json"), str(tmp_path / "seed1.json")]) == 2
+    assert "both hold" in capsys.readouterr().err
+    assert main(["report", f"{tmp_path / 'two_seeds.json'}@0,1", "--no-ci"]) == 0  # both seeds: the whole file
+    assert main(["report", str(tmp_path / "two_seeds.json"), "--no-ci"]) == 0
+    outs = capsys.readouterr().out
+    assert outs[: len(outs) // 2] == outs[len(outs) // 2 :]
+    assert main(["report", f"{tmp_path / 'two_seeds.json'}@3"]) == 2
+    assert "holds no records of training seed 3 (its seeds: 0, 1)" in capsys.readouterr().err
+    assert main(["report", f"{tmp_path / 'missing.json'}@0"]) == 2
+    assert "no results file at " + str(tmp_path / "missing.json") in capsys.readouterr().err
+
+
 def test_claims_reject_a_file_that_is_not_results(tmp_path, capsys):
     bad = tmp_path / "x.json"
     bad.write_text(json.dumps({"format": "other"}))

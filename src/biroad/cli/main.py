@@ -479,7 +479,10 @@ def _diagnostic_args(p: argparse.ArgumentParser, *, episodes: int, max_steps: bo
 
 def _report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "results", nargs="+", help="path of a results JSON file (several: read as one, e.g. an experiment's parts)"
+        "results",
+        nargs="+",
+        help="path of a results JSON file (several: read as one, e.g. an experiment's parts; FILE@SEED,SEED reads "
+        "only those training seeds of a file, e.g. to set its seed 0 beside another file's seed 1)",
     )
     p.add_argument(
         "--format",
@@ -509,7 +512,7 @@ def _report_args(p: argparse.ArgumentParser) -> None:
 
 
 def _claims_args(p: argparse.ArgumentParser) -> None:
-    parts = " (or its parts' files, read as one)"
+    parts = " (or its parts' files, read as one; FILE@SEED,SEED reads only those training seeds of a file)"
     for name in ("main-flow", "main-pi0", "ablations", "data-baselines"):
         p.add_argument(
             f"--{name}", nargs="+", default=None, metavar="RESULTS", help=f"`biroad bench {name}`'s results.json{parts}"

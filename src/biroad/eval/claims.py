@@ -42,7 +42,7 @@ import numpy as np
 
 from biroad.eval.metrics import METRIC_LABELS, Interval
 from biroad.eval.paired import Term, contrast
-from biroad.eval.results import Results, composition_label, pool_simd
+from biroad.eval.results import Results, composition_label, pool_simd, split_seed_selection
 
 __all__ = [
     "CLAIMS",
@@ -396,7 +396,7 @@ def claims_page(
         files = list(links.get(key) or ())
         if item is not None and item < len(files):
             files = [files[item]]
-        return ", ".join(f"[{Path(f).name}]({f})" for f in files) or f"`{key}`"
+        return ", ".join(_file_link(f) for f in files) or f"`{key}`"
 
     lines = ["# The paper's claims, measured here", ""]
     if command:
@@ -448,8 +448,20 @@ def claims_page(
     return "\n".join(lines) + "\n"
 
 
+def _file_link(link: str) -> str:
+    """A results file's Markdown link: ``[runs.json](runs.json)``; one given with a seed selection (``runs.json@0``)
+    links the file and says which seeds were read, ``[runs.json, seed 0](runs.json)``."""
+    file, seeds = split_seed_selection(link)
+    if seeds is None:
+        return f"[{Path(link).name}]({link})"
+    return f"[{file.name}, seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}]({file})"
+
+
 def relative_link(target: str | Path, page: str | Path | None) -> str:
-    """``target`` as a link from the page at ``page`` (its folder), or as given without a page."""
+    """``target`` as a link from the page at ``page`` (its folder), or as given without a page; a seed selection
+    (``runs.json@0``) stays on it."""
     if page is None:
         return str(target)
-    return os.path.relpath(Path(target).resolve(), Path(page).resolve().parent)
+    file, seeds = split_seed_selection(target)
+    rel = os.path.relpath(file.resolve(), Path(page).resolve().parent)
+    return rel if seeds is None else f"{rel}@{','.join(map(str, seeds))}"

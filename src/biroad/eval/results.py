@@ -51,6 +51,7 @@ __all__ = [
     "Record",
     "Results",
     "composition_label",
+    "split_seed_selection",
     "task_label",
 ]
 
@@ -66,6 +67,20 @@ _RECORD_KEYS = {
     "episodes",
     "meta",
 }
+
+
+_SEED_SELECTION = re.compile(r"(?P<file>.+)@(?P<seeds>\d+(?:,\d+)*)")
+
+
+def split_seed_selection(path: str | Path) -> tuple[Path, tuple[int, ...] | None]:
+    """``FILE@SEEDS`` -> ``(FILE, seeds)``: a results file given with the training seeds to read from it,
+    ``runs.json@0`` or ``runs.json@0,2`` (to set one seed of a file beside another file that holds the others).
+    A path without a selection, or one that names an existing file as it is, gives ``(path, None)``."""
+    path = Path(path)
+    m = _SEED_SELECTION.fullmatch(str(path))
+    if m is None or path.is_file():
+        return path, None
+    return Path(m["file"]), tuple(dict.fromkeys(int(s) for s in m["seeds"].split(",")))
 
 
 def composition_label(composition: str) -> str:
@@ -363,16 +378,33 @@ class Results:
             tasks=self.tasks(),
         )
 
+    def of_seeds(self, seeds: Iterable[int], *, source: str = "results") -> Results:
+        """A copy with only the records of these training seeds; a seed with no record is refused, naming the
+        seeds there are."""
+        seeds = tuple(seeds)
+        held = sorted({r.train_seed for r in self.records})
+        absent = [s for s in seeds if s not in held]
+        if absent:
+            raise ValueError(
+                f"{source} holds no records of training seed {', '.join(map(str, absent))} (its seeds: "
+                f"{', '.join(map(str, held)) or 'none'}); select among those (FILE@SEED,SEED)"
+            )
+        kept = [r for r in self.records if r.train_seed in seeds]
+        return Results(kept, methods=self.methods(), tasks=self.tasks())
+
     @classmethod
     def load(cls, path: str | Path) -> Results:
-        path = Path(path)
+        """Read a results file. ``FILE@SEEDS`` (``runs.json@0``, ``runs.json@0,2``) reads only those training
+        seeds' records (``split_seed_selection``)."""
+        path, seeds = split_seed_selection(path)
         if not path.is_file():
             raise FileNotFoundError(f"no results file at {path}")
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not valid JSON ({e}); is the file truncated?") from e
-        return cls.from_json(data, source=str(path))
+        results = cls.from_json(data, source=str(path))
+        return results if seeds is None else results.of_seeds(seeds, source=str(path))
 
     @classmethod
     def load_all(cls, paths: Sequence[str | Path], tags: Mapping[str, str] | None = None) -> Results:
