@@ -42,7 +42,13 @@ import numpy as np
 
 from biroad.eval.metrics import METRIC_LABELS, Interval
 from biroad.eval.paired import Term, contrast
-from biroad.eval.results import Results, composition_label, pool_simd, split_seed_selection
+from biroad.eval.results import (
+    Results,
+    composition_label,
+    parse_seed_selection,
+    pool_simd,
+    split_seed_selection,
+)
 
 __all__ = [
     "CLAIMS",
@@ -451,10 +457,10 @@ def claims_page(
 def _file_link(link: str) -> str:
     """A results file's Markdown link: ``[runs.json](runs.json)``; one given with a seed selection (``runs.json@0``)
     links the file and says which seeds were read, ``[runs.json, seed 0](runs.json)``."""
-    file, seeds = split_seed_selection(link)
+    file, seeds = parse_seed_selection(link)  # a link relative to the page: read by its form, not looked up
     if seeds is None:
         return f"[{Path(link).name}]({link})"
-    return f"[{file.name}, seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}]({file})"
+    return f"[{Path(file).name}, seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}]({file})"
 
 
 def relative_link(target: str | Path, page: str | Path | None) -> str:

@@ -51,6 +51,7 @@ __all__ = [
     "Record",
     "Results",
     "composition_label",
+    "parse_seed_selection",
     "split_seed_selection",
     "task_label",
 ]
@@ -72,15 +73,22 @@ _RECORD_KEYS = {
 _SEED_SELECTION = re.compile(r"(?P<file>.+)@(?P<seeds>\d+(?:,\d+)*)")
 
 
+def parse_seed_selection(text: str) -> tuple[str, tuple[int, ...] | None]:
+    """``"FILE@SEEDS"`` -> ``("FILE", seeds)`` by its form alone (no file is looked at: also for a link written
+    relative to a page); ``(text, None)`` without a selection."""
+    m = _SEED_SELECTION.fullmatch(text)
+    if m is None:
+        return text, None
+    return m["file"], tuple(dict.fromkeys(int(s) for s in m["seeds"].split(",")))
+
+
 def split_seed_selection(path: str | Path) -> tuple[Path, tuple[int, ...] | None]:
     """``FILE@SEEDS`` -> ``(FILE, seeds)``: a results file given with the training seeds to read from it,
     ``runs.json@0`` or ``runs.json@0,2`` (to set one seed of a file beside another file that holds the others).
     A path without a selection, or one that names an existing file as it is, gives ``(path, None)``."""
     path = Path(path)
-    m = _SEED_SELECTION.fullmatch(str(path))
-    if m is None or path.is_file():
-        return path, None
-    return Path(m["file"]), tuple(dict.fromkeys(int(s) for s in m["seeds"].split(",")))
+    file, seeds = parse_seed_selection(str(path))
+    return (path, None) if seeds is None or path.is_file() else (Path(file), seeds)
 
 
 def composition_label(composition: str) -> str:
