@@ -67,9 +67,11 @@ def test_tiny_experiment_runs_resumes_and_reports(tmp_path, capsys, monkeypatch)
     assert {"collect", "train/3dfa-2_1", "eval/3dfa-biroad-2_1"} <= set(timings)
     train_pool = open_dataset(folder / "data" / "train.zarr").settings
     assert (train_pool.perturb, train_pool.push_scale) == (0.01, 0.5)  # the experiment's recovery settings
-    # a second run only renders: nothing is trained or evaluated again
+    # a second run only renders: nothing is trained or evaluated again; without bars it still prints its tables
     before = sorted(p.name for p in (folder / "runs" / "3dfa-2_1" / "checkpoints").iterdir())
     run_experiment(exp, tmp_path, workers=1, progress=False)
+    quiet = capsys.readouterr().out
+    assert "== tiny" in quiet and "| 3DFA + BiRoAD |" in quiet and "-- train" not in quiet
     assert sorted(p.name for p in (folder / "runs" / "3dfa-2_1" / "checkpoints").iterdir()) == before
     assert json.loads((folder / "timings.json").read_text())["wall"] >= timings["wall"]
     # a task changed since: the pool is refused with the way out, and nothing under the folder is touched
@@ -125,6 +127,7 @@ def test_training_seeds_add_runs_and_keep_those_already_trained(tmp_path, capsys
     with pytest.raises(ValueError, match=r"seeds must be distinct whole numbers >= 0.*got \[1, 1\]"):
         run_experiment(exp, tmp_path, workers=1, seeds=[1, 1])
     run_experiment(exp, tmp_path, workers=1, progress=False)  # the experiment's own seed, 0
+    assert "-- train 3DFA at 2_1 (" in capsys.readouterr().out  # no bars, but the status lines
     folder = tmp_path / "tiny"
     seed0 = folder / "runs" / "3dfa-2_1"
     weights = {p.relative_to(seed0): p.read_bytes() for p in (seed0 / "checkpoints").rglob("*.safetensors")}
@@ -366,6 +369,7 @@ def test_committed_results_stand_for_runs_another_machine_trained(tmp_path, caps
     shutil.copy(part, committed)
     shutil.copytree(there / "tiny" / "data", here / "tiny" / "data")  # the same pool, as collected again
     shutil.rmtree(there)
+    capsys.readouterr()  # the first root's lines
     whole = run_experiment(exp, here, workers=1, progress=True, reuse=[committed])
     out = capsys.readouterr().out
     assert "3DFA + BiRoAD at 2_1: reused (run 3dfa-biroad-2_1, trained" in out

@@ -225,6 +225,12 @@ EXPERIMENTS: dict[str, Experiment] = {
 }
 
 
+def _say(*lines: object) -> None:
+    """A status line or table of a bench, printed whatever ``progress`` says and flushed at once: ``progress``
+    turns off the bars only, so a bench run in the background with ``--no-progress`` still logs what it does."""
+    print(*lines, flush=True)
+
+
 def _slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower().replace("π", "pi")).strip("-")
 
@@ -247,7 +253,7 @@ def _done_steps(run_dir: Path) -> int:
     return json.loads(last.read_text())["step"] if last.is_file() else 0
 
 
-def _set_aside_unsaved(run_dir: Path, say) -> None:
+def _set_aside_unsaved(run_dir: Path) -> None:
     """A run folder without a checkpoint (stopped before its first save) can neither resume nor start again: move it
     to ``<experiment>/stale/<run>-<time>`` (kept, not deleted) so the run starts afresh."""
     if not run_dir.is_dir() or (run_dir / "last.json").is_file():
@@ -258,7 +264,7 @@ def _set_aside_unsaved(run_dir: Path, say) -> None:
     stale = run_dir.parent.parent / "stale" / f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     stale.parent.mkdir(parents=True, exist_ok=True)
     run_dir.rename(stale)
-    say(f"   {run_dir} holds no checkpoint (stopped before its first save): moved to {stale}; training it afresh")
+    _say(f"   {run_dir} holds no checkpoint (stopped before its first save): moved to {stale}; training it afresh")
 
 
 def _pool_tasks(data: Path, tasks: tuple[str, ...], exp: Experiment) -> tuple[str, ...]:
@@ -554,7 +560,7 @@ def _eval_job(ecfg: Any) -> float:
     return time.perf_counter() - t0
 
 
-def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say, evals: dict[str, Any] | None = None) -> None:
+def _train_side_by_side(todo: list, jobs: int, timings: _Timings, evals: dict[str, Any] | None = None) -> None:
     """Train ``todo`` ``jobs`` at a time. ``evals`` (run key -> its ``EvalConfig``): a run trained while the pool
     is still busy (others train or wait to, or a run is evaluated there) is evaluated in the same pool, behind every
     training still waiting, so the cores it leaves are not idle while the last ones train or while another run is
@@ -569,7 +575,7 @@ def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say, evals: di
     threads = max(1, cores // jobs)
     evals = evals or {}
     also = "; a run trained while the pool is busy is evaluated on the cores it leaves" if evals else ""
-    say(f"   {len(todo)} trainings, {jobs} at a time, {threads} thread(s) each{also}")
+    _say(f"   {len(todo)} trainings, {jobs} at a time, {threads} thread(s) each{also}")
     with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
         pending = {
             pool.submit(_train_job, replace(tcfg, progress=False), threads): ("train", label, key, comp, tcfg.seed)
@@ -587,17 +593,17 @@ def _train_side_by_side(todo: list, jobs: int, timings: _Timings, say, evals: di
                 except Exception as e:  # say so now; the others go on
                     if stage == "train":  # then the bench stops
                         failed.append(f"{what}: {e}")
-                        say(f"   training {what} FAILED: {e} (the others go on)")
+                        _say(f"   training {what} FAILED: {e} (the others go on)")
                     else:  # the caller evaluates it again, where the error stops the bench
-                        say(f"   evaluating {what} beside the trainings failed: {e} (tried again after them)")
+                        _say(f"   evaluating {what} beside the trainings failed: {e} (tried again after them)")
                     continue
                 timings.add(f"{stage}/{key}", seconds)
                 if stage == "eval":
-                    say(f"   evaluated {what} in {seconds / 60:.1f} min, beside the trainings")
+                    _say(f"   evaluated {what} in {seconds / 60:.1f} min, beside the trainings")
                     continue
                 run_seconds = _run_seconds(run_dirs[key])
                 took = f"{run_seconds / 60:.1f} min" if run_seconds is not None else f"{seconds / 60:.1f} min this call"
-                say(f"   trained {what} in {took}")
+                _say(f"   trained {what} in {took}")
                 busy = any(not f.done() for f in pending)  # others train, wait to, or are evaluated here
                 if key in evals and busy:  # the last one, with the pool idle, is evaluated after it on every core
                     ecfg = replace(evals[key], workers=max(1, min(evals[key].workers, threads)), progress=False)
@@ -748,9 +754,8 @@ def run_experiment(
     timings = _Timings(folder / "timings.json")
     timed, save_timings = timings.timed, timings.save
 
-    say = print if progress else (lambda *a, **k: None)
-    say(f"== {exp.name}: {exp.description}")
-    say(f"   tasks {', '.join(tasks)}; results under {folder}")
+    _say(f"== {exp.name}: {exp.description}")
+    _say(f"   tasks {', '.join(tasks)}; results under {folder}")
     data = Path(root) / (exp.pool or name) / "data"
     owner = EXPERIMENTS[exp.pool] if exp.pool else exp  # the experiment whose pool this is: its settings
     pool_tasks = _pool_tasks(data, tasks, exp)
@@ -818,7 +823,7 @@ def run_experiment(
     for plan in plans:
         label, key, comp, seed, run_dir, tcfg, _, eval_tasks = plan
         provenance[key] = {"pool": pool_digest, **_run_identity(tcfg)}
-        _set_aside_unsaved(run_dir, say)
+        _set_aside_unsaved(run_dir)
         total = tcfg.resolved().steps
         if _done_steps(run_dir) < total and found:
             recs = _reusable(found, label, comp, seed, key, provenance[key], eval_tasks, n_eval)
@@ -829,12 +834,12 @@ def run_experiment(
                 code += f", evaluated by {made.get('commit')}"
                 if made.get("episodes_of"):
                     code += f"; the first {n_eval} of its {made['episodes_of']} episodes a configuration"
-                say(f"-- {label} at {comp}{_seed_note(seed, seeds)}: reused (run {key}, {code})")
+                _say(f"-- {label} at {comp}{_seed_note(seed, seeds)}: reused (run {key}, {code})")
                 reused[key] = recs
                 continue
         if _done_steps(run_dir) < total:
             what = label if tcfg.tasks == tasks else f"{label} on {', '.join(tcfg.tasks)}"
-            say(f"-- train {what} at {comp}{_seed_note(seed, seeds)} ({total} steps, {exp.preset} preset)")
+            _say(f"-- train {what} at {comp}{_seed_note(seed, seeds)} ({total} steps, {exp.preset} preset)")
             todo.append(plan[:6])
     where_to = _eval_options(workers, progress, backend, ray_address)
 
@@ -847,7 +852,7 @@ def run_experiment(
     if jobs > 1 and len(todo) > 1:
         # on this machine's processes, each run trained here is evaluated in the trainings' pool once trained
         evals = {plan[1]: eval_config(plan) for plan in plans if plan[1] not in reused} if backend == "process" else {}
-        _train_side_by_side(todo, jobs, timings, say, evals)
+        _train_side_by_side(todo, jobs, timings, evals)
     else:
         for _, key, _, _, run_dir, tcfg in todo:
             timed(f"train/{key}", lambda tcfg=tcfg, run_dir=run_dir: train(tcfg, resume=_done_steps(run_dir) > 0))
@@ -873,7 +878,7 @@ def run_experiment(
             continue
         resolve_checkpoint(run_dir)
         where = "per family" if eval_tasks == tasks else f"of {', '.join(eval_tasks)}"
-        say(f"-- evaluate {label} at {comp}{_seed_note(seed, seeds)} ({n_eval} + {n_eval} episodes {where})")
+        _say(f"-- evaluate {label} at {comp}{_seed_note(seed, seeds)} ({n_eval} + {n_eval} episodes {where})")
         ecfg = eval_config(plan)
         res = timed(f"eval/{key}", lambda ecfg=ecfg: evaluate(ecfg))
         made = _bench_meta(name, run_dir, eval_dir, provenance[key], spent, pool_platforms)  # config.json read once
@@ -889,18 +894,18 @@ def run_experiment(
     tables.mkdir(parents=True, exist_ok=True)
     combined.save(tables / "results.json", overwrite=True)  # rebuilt from the evaluation records
     write_report(combined, tables / "report")
-    say("")
-    say(summary_table(combined))
-    say(per_task_table(combined))
+    _say("")
+    _say(summary_table(combined))
+    _say(per_task_table(combined))
     diffs = paired_against_bases(combined)
     if diffs:  # each "X + ..." against X on the same episodes
         paired = paired_table(diffs)
-        say(paired)
+        _say(paired)
         atomic_write_text(tables / "report" / "paired.md", paired + "\n")
     total = save_timings()
     stages = ", ".join(f"{k} {v / 60:.1f}" for k, v in total.items() if k != "wall")
-    say(f"wall time so far: {total['wall'] / 60:.1f} min ({stages})")
-    say(f"report: {tables / 'report'}")
+    _say(f"wall time so far: {total['wall'] / 60:.1f} min ({stages})")
+    _say(f"report: {tables / 'report'}")
     return combined
 
 
@@ -953,8 +958,7 @@ def run_pretrained(
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive number per family and configuration, got {episodes!r}")
     folder = Path(root) / "quick" / "pretrained"
-    say = print if progress else (lambda *a, **k: None)
-    say(
+    _say(
         f"== quick: the shipped pretrained models ({', '.join(names)}), {episodes} + {episodes} held-out episodes "
         "per family, against their full runs; nothing is trained (`biroad bench quick --train` trains instead)"
     )
@@ -969,7 +973,7 @@ def run_pretrained(
         entry = pretrained_entry(name)
         label, comp, seed = entry.get("method") or name, entry["composition"], int(entry.get("seed", 0))
         digest = entry["sha256"]["model.safetensors"][:8]
-        say(f"-- evaluate {name} ({label} at {comp}, trained {entry.get('steps')} steps on {entry.get('commit')})")
+        _say(f"-- evaluate {name} ({label} at {comp}, trained {entry.get('steps')} steps on {entry.get('commit')})")
         out = str(folder / f"{name}-{digest}")
         res = evaluate(
             EvalConfig(PREFIX + name, out, tasks, episodes, method=label, composition=comp, train_seed=seed, **where_to)
@@ -988,16 +992,16 @@ def run_pretrained(
     sample.save(folder / "results.json", overwrite=True)  # rebuilt from the evaluation records
     write_report(sample, folder / "report")
     n_full = max(len(r.episodes or ()) for r in full.records)
-    say("")
-    say(f"The shipped models on {episodes} + {episodes} held-out episodes per family (this machine):")
-    say(summary_table(sample))
-    say(per_task_table(sample))
-    say(f"The same models' full runs ({n_full} + {n_full} per family, recorded in the manifest):")
-    say(summary_table(full))
+    _say("")
+    _say(f"The shipped models on {episodes} + {episodes} held-out episodes per family (this machine):")
+    _say(summary_table(sample))
+    _say(per_task_table(sample))
+    _say(f"The same models' full runs ({n_full} + {n_full} per family, recorded in the manifest):")
+    _say(summary_table(full))
     if paired_all and compared:
-        say(
+        _say(
             f"episode by episode, this machine's outcomes match the full run's on {same} of {compared} episodes "
             "(the same seeds; a different CPU or thread count rounds differently, so a few may differ)"
         )
-    say(f"wall time: {(time.perf_counter() - t0) / 60:.1f} min; report: {folder / 'report'}")
+    _say(f"wall time: {(time.perf_counter() - t0) / 60:.1f} min; report: {folder / 'report'}")
     return sample, full

@@ -121,7 +121,7 @@ def test_a_run_folder_another_process_is_training_is_refused(tiny_store, tmp_pat
         with pytest.raises(RunLockedError, match="stop its process group"):
             check_unlocked(out)
         with pytest.raises(RunLockedError):  # a bench does not set it aside as a folder stopped before its save
-            _set_aside_unsaved(out, print)
+            _set_aside_unsaved(out)
         assert out.is_dir() and not (out / "config.json").exists()
     train(cfg(tiny_store, out, steps=2))  # the holder gone: trained, and the lock given back when it returns
     check_unlocked(out)

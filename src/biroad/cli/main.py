@@ -767,7 +767,7 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
         help="quick only: train two small models from scratch instead of evaluating the shipped pretrained ones",
     )
     _speed_args(p)
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars (status lines and tables still print)")
 
 
 def _serve_args(p: argparse.ArgumentParser) -> None:
