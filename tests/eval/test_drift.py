@@ -14,6 +14,8 @@ from biroad.eval.drift import (
     closed_loop_drift,
     drift_table,
     expert_handoff,
+    first_grasps,
+    first_grasps_table,
     first_moves,
     first_moves_table,
     handoff_table,
@@ -206,3 +208,50 @@ def test_roles_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tm
     assert [r["role_config"] for r in rows] == ["base", "base", "reversed", "reversed"]
     assert all(len(r["own_cm"]) == 2 and len(r["takes_other_part"]) == 2 for r in rows)
     assert main(args) == 2 and "--overwrite" in capsys.readouterr().err
+
+
+class _Play(ScriptedPolicy):
+    """Plays the expert's keyposes of one episode one a step (then holds the last), each arm's positions moved by
+    its row of ``shift`` (m)."""
+
+    def __init__(self, keyposes: np.ndarray, shift) -> None:
+        super().__init__()
+        self.keyposes, self.shift, self.calls = keyposes, torch.tensor(shift, dtype=torch.float64), 0
+
+    def predict(self, batch, generator=None):
+        out = torch.from_numpy(self.keyposes[min(self.calls, len(self.keyposes) - 1)].copy())[None, None]
+        out[..., :3] += self.shift
+        self.calls += 1
+        return out
+
+
+@pytest.mark.parametrize("miss", [False, True])
+def test_first_grasps_measure_where_an_arm_closes_and_whether_it_took(miss):
+    seed = eval_episodes("pick_up_plate", "reversed", 1)[0]
+    expert = run_expert("pick_up_plate", role_config="reversed", seed=seed)
+    shift = [[0.0, -0.08 if miss else 0.0, 0.0], [0.0, 0.0, 0.0]]  # the lifting (left) arm 8 cm off the rim
+    (row,) = first_grasps(_Play(expert.keyposes, shift), "pick_up_plate", "reversed", episodes=1)
+    closes = next(k for k, a in enumerate(expert.keyposes) if a[0, 7] < 0.5)
+    assert row.seed == seed and row.step[0] == row.expert_step[0] == closes
+    # the right arm is sent closed from the start but never holds anything: no grasp to compare with
+    assert row.step[1] == 0 and row.expert_step[1] is None and row.offset_cm[1] is None
+    assert row.offset_cm[0] == pytest.approx((0.0, -8.0 if miss else 0.0, 0.0), abs=1e-6)
+    assert row.holds == (not miss, False) and row.grasps_took is (not miss) and row.success is (not miss)
+    assert row.failure_reason == ("timeout" if miss else None)
+    assert row.to_dict()["distance_cm"] == pytest.approx((8.0 if miss else 0.0, None))
+    table = first_grasps_table([row])
+    took = "0 / 0 | 0 / 1" if miss else "1 / 1 | 0 / 0"
+    held = 0 if miss else 1
+    assert f"| pick_up_plate / reversed | 1 | 1 / {held} | +0.0, {-8.0 if miss else 0.0:+.1f}, +0.0 / " in table
+    assert table.splitlines()[2].endswith(f"| 1 / 0 | — | {took} |")
+
+
+def test_grasps_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tmp_path, capsys):
+    out = tmp_path / "grasps.json"
+    args = ["grasps", str(tiny_run), "--tasks", "handover", "--configs", "reversed", "--episodes", "1"]
+    assert main([*args, "--max-steps", "3", "--out", str(out)]) == 0
+    assert "| handover / reversed | 1 |" in capsys.readouterr().out
+    (row,) = json.loads(out.read_text())
+    assert row["seed"] == eval_episodes("handover", "reversed", 1)[0] and len(row["holds"]) == 2
+    assert row["expert_step"][0] is not None and row["expert_step"][1] is not None  # both arms hold the item
+    assert main([*args, "--max-steps", "3", "--out", str(out)]) == 2 and "--overwrite" in capsys.readouterr().err

@@ -359,6 +359,15 @@ def _roles(args: argparse.Namespace) -> int:
     return _over_episodes(args, rows_of, first_moves_table)
 
 
+def _grasps(args: argparse.Namespace) -> int:
+    from biroad.eval.drift import first_grasps, first_grasps_table
+
+    def rows_of(policy, task: str, rc: str) -> list:
+        return first_grasps(policy, task, rc, episodes=args.episodes, max_steps=args.max_steps)
+
+    return _over_episodes(args, rows_of, first_grasps_table)
+
+
 def _bench(args: argparse.Namespace) -> int:
     from biroad.bench import EXPERIMENTS, QUICK_EPISODES, run_experiment, run_pretrained
     from biroad.policies.pretrained import list_pretrained
@@ -883,6 +892,14 @@ COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None], C
         "other's part (e.g. plays the base roles in a reversed episode after base-heavy training).",
         lambda p: _diagnostic_args(p, episodes=10, max_steps=False),
         _roles,
+    ),
+    "grasps": (
+        "where each arm first takes hold in closed loop, against the expert's grasp, and whether it took",
+        "For evaluation episodes in closed loop (the evaluation's seeds, noise and step limit), where each arm is "
+        "first sent with its gripper closed against where the expert's arm first closes, whether it then holds "
+        "something, and success in the episodes whose grasps all took against the others.",
+        lambda p: _diagnostic_args(p, episodes=10),
+        _grasps,
     ),
     "claims": (
         "the paper's six claims, each confirmed, not confirmed or inconclusive from results files",

@@ -26,6 +26,13 @@ episode (``biroad roles``)::
     rows = first_moves(load_policy("runs/x"), "put_bottle_in_fridge", "reversed", episodes=10)
     print(first_moves_table(rows))
 
+``first_grasps`` asks where each arm takes hold: in the closed loop of an evaluation episode, where each arm is first
+sent with its gripper closed, against where the expert's arm first closes, whether the grasp took, and whether the
+episodes in which every grasp took are those that succeed (``biroad grasps``)::
+
+    rows = first_grasps(load_policy("runs/x"), "sweep_to_dustpan", "reversed", episodes=20)
+    print(first_grasps_table(rows))
+
 The closed loop uses the evaluation's seeds, noise and step limit, so it is the episode ``biroad eval``
 rolls out. Steps are compared by index: once a closed loop repeats or skips a keypose, its later steps no
 longer line up with the expert's. Each row therefore also names the expert step whose keypose the closed-loop
@@ -49,11 +56,14 @@ from biroad.eval.rollout import predict_chunk, predict_keypose
 
 __all__ = [
     "DriftStep",
+    "FirstGrasp",
     "FirstMove",
     "Handoff",
     "closed_loop_drift",
     "drift_table",
     "expert_handoff",
+    "first_grasps",
+    "first_grasps_table",
     "first_moves",
     "first_moves_table",
     "handoff_table",
@@ -120,6 +130,139 @@ class FirstMove:
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "takes_other_part": self.takes_other_part}
+
+
+Offset = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class FirstGrasp:
+    """Where each arm (left, right) is first sent with its gripper closed in the closed loop of one evaluation
+    episode, against where the same arm first takes hold of something in the expert's run of it. ``None`` for an
+    arm that is never sent closed (``step``) or that never holds anything in the expert's run (``expert_step``: an
+    arm the expert keeps closed on nothing is no grasp)."""
+
+    task: str
+    role_config: str
+    seed: int
+    step: tuple[int | None, int | None]  # the closed loop's first step that sends each arm closed
+    expert_step: tuple[int | None, int | None]  # the expert's first step after which the arm holds something
+    offset_cm: tuple[Offset | None, Offset | None]  # that keypose's position minus the expert's, x / y / z (world)
+    holds: tuple[bool, bool]  # after that step, whether the arm holds something: the grasp took
+    success: bool  # the closed-loop episode (the evaluation's)
+    failure_reason: str | None = None
+
+    @property
+    def distance_cm(self) -> tuple[float | None, float | None]:
+        d = [None if o is None else float(np.linalg.norm(o)) for o in self.offset_cm]
+        return d[0], d[1]
+
+    @property
+    def grasps_took(self) -> bool:
+        """Every arm that takes hold in the expert's run held something after its first closed keypose."""
+        return all(self.holds[i] for i in (0, 1) if self.expert_step[i] is not None)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "distance_cm": self.distance_cm, "grasps_took": self.grasps_took}
+
+
+def _closed(keypose: np.ndarray, arm: int) -> bool:
+    """Whether ``keypose`` sends ``arm``'s gripper closed (the executor's rule: open above 0.5)."""
+    return not keypose[arm, 7] > 0.5
+
+
+def first_grasps(
+    policy: Any, task: str, role_config: str, *, episodes: int = 10, max_steps: int = DEFAULT_MAX_STEPS
+) -> list[FirstGrasp]:
+    """Where ``policy`` first closes each arm's gripper in the first ``episodes`` evaluation episodes of ``task`` /
+    ``role_config`` (the evaluation's closed loop: its seeds, noise and step limit), against the expert's first
+    grasp of that arm (the keypose after which it first holds something), and whether the policy's took. Episodes
+    the expert fails are left out with a warning."""
+    from biroad import constants as C
+
+    env, expert_env = _envs(policy, task, role_config, max_steps)
+    rows: list[FirstGrasp] = []
+    try:
+        for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
+            obs, info = env.reset(seed=seed)
+            policy.reset()
+            history = [obs[C.PROPRIO]] * policy.nhist
+            step: list[int | None] = [None, None]
+            at: list[np.ndarray] = [np.zeros(3), np.zeros(3)]  # where each arm was first sent closed
+            holds = [False, False]
+            for k in range(max_steps):
+                sent = predict_keypose(policy, obs, history, expert.instruction, seed, k)
+                obs, _, terminated, truncated, info = env.step(sent)
+                history.append(obs[C.PROPRIO])
+                for i, held in enumerate(_holds(obs)):
+                    if step[i] is None and _closed(sent, i):
+                        step[i], at[i], holds[i] = k, sent[i, :3], held
+                if terminated or truncated:
+                    break
+            held_by_expert = [_holds(o) for o in expert.observations[1:]]  # after each of its steps
+            expert_step = [next((k for k, h in enumerate(held_by_expert) if h[i]), None) for i in (0, 1)]
+            offset: list[Offset | None] = [None, None]
+            for i in (0, 1):
+                if step[i] is not None and (e := expert_step[i]) is not None:
+                    d = (at[i] - expert.keyposes[e][i, :3]) * 100
+                    offset[i] = (float(d[0]), float(d[1]), float(d[2]))
+            rows.append(
+                FirstGrasp(
+                    task=task,
+                    role_config=role_config,
+                    seed=int(seed),
+                    step=(step[0], step[1]),
+                    expert_step=(expert_step[0], expert_step[1]),
+                    offset_cm=(offset[0], offset[1]),
+                    holds=(holds[0], holds[1]),
+                    success=bool(info["success"]),
+                    failure_reason=None if info["success"] else info["failure_reason"],
+                )
+            )
+    finally:
+        env.close()
+        expert_env.close()
+    return rows
+
+
+def first_grasps_table(rows: list[FirstGrasp]) -> str:
+    """A Markdown table, one row per task and configuration: per arm, how many episodes sent it closed and held
+    something after, the median offset of that keypose from the expert's grasp; and success in the episodes whose
+    grasps all took against the others."""
+    groups: dict[tuple[str, str], list[FirstGrasp]] = defaultdict(list)
+    for r in rows:
+        groups[(r.task, r.role_config)].append(r)
+    lines = [
+        "| task / config | episodes | left: closes / holds | left: offset x, y, z / distance, cm | right: closes / "
+        "holds | right: offset x, y, z / distance, cm | success: every grasp took | the others |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (task, rc), group in groups.items():
+        cells = []
+        for i in (0, 1):
+            closes = sum(r.step[i] is not None for r in group)
+            held = sum(r.step[i] is not None and r.holds[i] for r in group)
+            offsets = [r.offset_cm[i] for r in group if r.offset_cm[i] is not None]
+            if offsets:
+                med, dist = np.median(offsets, axis=0), np.median([np.linalg.norm(o) for o in offsets])
+                where = f"{med[0]:+.1f}, {med[1]:+.1f}, {med[2]:+.1f} / {dist:.1f}"
+            else:
+                where = "—"
+            cells += [f"{closes} / {held}", where]
+        took = [r.success for r in group if r.grasps_took]
+        not_took = [r.success for r in group if not r.grasps_took]
+        lines.append(
+            f"| {task} / {rc} | {len(group)} | {' | '.join(cells)} | {sum(took)} / {len(took)} | "
+            f"{sum(not_took)} / {len(not_took)} |"
+        )
+    lines += [
+        "",
+        "per arm: episodes in which the closed loop sends it closed / in which it then holds something (the grasp "
+        "took); the median position of that keypose minus the expert's first grasp with that arm (world frame); and "
+        "successes / episodes among those in which every arm that grasps in the expert's run held something after "
+        "its first closed keypose, and among the others",
+    ]
+    return "\n".join(lines)
 
 
 def first_moves(policy: Any, task: str, role_config: str, *, episodes: int = 10) -> list[FirstMove]:
