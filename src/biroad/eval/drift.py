@@ -225,19 +225,24 @@ def first_grasps(
     return rows
 
 
+def _by_task_config(rows: Sequence[Any]) -> dict[tuple[str, str], list[Any]]:
+    """Rows grouped by their task and configuration, in the order they first appear."""
+    groups: dict[tuple[str, str], list[Any]] = defaultdict(list)
+    for r in rows:
+        groups[(r.task, r.role_config)].append(r)
+    return groups
+
+
 def first_grasps_table(rows: list[FirstGrasp]) -> str:
     """A Markdown table, one row per task and configuration: per arm, how many episodes sent it closed and held
     something after, the median offset of that keypose from the expert's grasp; and success in the episodes whose
     grasps all took against the others."""
-    groups: dict[tuple[str, str], list[FirstGrasp]] = defaultdict(list)
-    for r in rows:
-        groups[(r.task, r.role_config)].append(r)
     lines = [
         "| task / config | episodes | left: closes / holds | left: offset x, y, z / distance, cm | right: closes / "
         "holds | right: offset x, y, z / distance, cm | success: every grasp took | the others |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for (task, rc), group in groups.items():
+    for (task, rc), group in _by_task_config(rows).items():
         cells = []
         for i in (0, 1):
             closes = sum(r.step[i] is not None for r in group)
@@ -298,15 +303,12 @@ def first_moves(policy: Any, task: str, role_config: str, *, episodes: int = 10)
 def first_moves_table(rows: list[FirstMove]) -> str:
     """A Markdown table, one row per task and configuration: medians over episodes, and how many episodes sent
     each arm nearer the other arm's first target than its own."""
-    groups: dict[tuple[str, str], list[FirstMove]] = defaultdict(list)
-    for r in rows:
-        groups[(r.task, r.role_config)].append(r)
     lines = [
         "| task / config | episodes | left: own / other's target, cm | right: own / other's, cm | targets apart, cm "
         "| left takes the right's part | right takes the left's part |",
         "|---|---|---|---|---|---|---|",
     ]
-    for (task, rc), group in groups.items():
+    for (task, rc), group in _by_task_config(rows).items():
         med = {k: np.median([getattr(r, k) for r in group], axis=0) for k in ("own_cm", "other_cm")}
         takes = np.array([r.takes_other_part for r in group]).sum(0)
         n = len(group)
