@@ -896,8 +896,9 @@ COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None], C
     "grasps": (
         "where each arm first takes hold in closed loop, against the expert's grasp, and whether it took",
         "For evaluation episodes in closed loop (the evaluation's seeds, noise and step limit), where each arm is "
-        "first sent with its gripper closed against where the expert's arm first closes, whether it then holds "
-        "something, and success in the episodes whose grasps all took against the others.",
+        "first sent with its gripper closed against the expert's grasp with that arm (the keypose after which it "
+        "first holds something), whether it then holds something, and success in the episodes whose grasps all "
+        "took against the others.",
         lambda p: _diagnostic_args(p, episodes=10),
         _grasps,
     ),
