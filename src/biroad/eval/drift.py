@@ -26,9 +26,10 @@ episode (``biroad roles``)::
     rows = first_moves(load_policy("runs/x"), "put_bottle_in_fridge", "reversed", episodes=10)
     print(first_moves_table(rows))
 
-``first_grasps`` asks where each arm takes hold: in the closed loop of an evaluation episode, where each arm is first
-sent with its gripper closed, against where the expert's arm first closes, whether the grasp took, and whether the
-episodes in which every grasp took are those that succeed (``biroad grasps``)::
+``first_grasps`` asks where each arm takes hold: in an evaluation episode (``EpisodeRunner``'s, the evaluation's own),
+where each arm is first sent with its gripper closed, against the expert's grasp with that arm (the keypose after
+which it first holds something), whether the grasp took, and whether the episodes in which every grasp took are
+those that succeed (``biroad grasps``)::
 
     rows = first_grasps(load_policy("runs/x"), "sweep_to_dustpan", "reversed", episodes=20)
     print(first_grasps_table(rows))
@@ -52,7 +53,7 @@ from typing import Any
 import numpy as np
 
 from biroad.constants import DEFAULT_MAX_STEPS
-from biroad.eval.rollout import predict_chunk, predict_keypose
+from biroad.eval.rollout import EpisodeRunner, predict_chunk, predict_keypose
 
 __all__ = [
     "DriftStep",
@@ -171,6 +172,21 @@ def _closed(keypose: np.ndarray, arm: int) -> bool:
     return not keypose[arm, 7] > 0.5
 
 
+class _FirstClosed:
+    """An episode's ``on_step``: per arm, the first step that sends it closed, where to, and whether it then held
+    something."""
+
+    def __init__(self) -> None:
+        self.step: list[int | None] = [None, None]
+        self.at: list[np.ndarray] = [np.zeros(3), np.zeros(3)]
+        self.holds = [False, False]
+
+    def __call__(self, k: int, sent: np.ndarray, obs: dict[str, np.ndarray], info: dict[str, Any]) -> None:
+        for i, held in enumerate(_holds(obs)):
+            if self.step[i] is None and _closed(sent, i):
+                self.step[i], self.at[i], self.holds[i] = k, sent[i, :3], held
+
+
 def first_grasps(
     policy: Any, task: str, role_config: str, *, episodes: int = 10, max_steps: int = DEFAULT_MAX_STEPS
 ) -> list[FirstGrasp]:
@@ -178,27 +194,13 @@ def first_grasps(
     ``role_config`` (the evaluation's closed loop: its seeds, noise and step limit), against the expert's first
     grasp of that arm (the keypose after which it first holds something), and whether the policy's took. Episodes
     the expert fails are left out with a warning."""
-    from biroad import constants as C
-
-    env, expert_env = _envs(policy, task, role_config, max_steps)
+    runner, expert_env = EpisodeRunner(policy, max_steps=max_steps), _env(policy, task, role_config)
     rows: list[FirstGrasp] = []
     try:
         for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
-            obs, info = env.reset(seed=seed)
-            policy.reset()
-            history = [obs[C.PROPRIO]] * policy.nhist
-            step: list[int | None] = [None, None]
-            at: list[np.ndarray] = [np.zeros(3), np.zeros(3)]  # where each arm was first sent closed
-            holds = [False, False]
-            for k in range(max_steps):
-                sent = predict_keypose(policy, obs, history, expert.instruction, seed, k)
-                obs, _, terminated, truncated, info = env.step(sent)
-                history.append(obs[C.PROPRIO])
-                for i, held in enumerate(_holds(obs)):
-                    if step[i] is None and _closed(sent, i):
-                        step[i], at[i], holds[i] = k, sent[i, :3], held
-                if terminated or truncated:
-                    break
+            first = _FirstClosed()
+            episode = runner.run(task, role_config, seed, on_step=first)
+            step, at, holds = first.step, first.at, first.holds
             held_by_expert = [_holds(o) for o in expert.observations[1:]]  # after each of its steps
             expert_step = [next((k for k, h in enumerate(held_by_expert) if h[i]), None) for i in (0, 1)]
             offset: list[Offset | None] = [None, None]
@@ -215,12 +217,12 @@ def first_grasps(
                     expert_step=(expert_step[0], expert_step[1]),
                     offset_cm=(offset[0], offset[1]),
                     holds=(holds[0], holds[1]),
-                    success=bool(info["success"]),
-                    failure_reason=None if info["success"] else info["failure_reason"],
+                    success=episode["success"],
+                    failure_reason=episode["failure_reason"],
                 )
             )
     finally:
-        env.close()
+        runner.close()
         expert_env.close()
     return rows
 
@@ -345,12 +347,22 @@ def _expert_paths(task: str, role_config: str, episodes: int, env: Any):
 
 def _envs(policy: Any, task: str, role_config: str, max_steps: int) -> tuple[Any, Any]:
     """The evaluation's environment (its step limit) and one for the expert (the expert's own limit)."""
+    return _env(policy, task, role_config, max_steps=max_steps), _env(policy, task, role_config)
+
+
+def _env(policy: Any, task: str, role_config: str, **kw: Any) -> Any:
+    """An environment that observes what ``policy`` reads (``kw``: e.g. ``max_steps``)."""
     from biroad.sim import make
 
     spec = policy.data_spec
-    kw = {"role_config": role_config, "cameras": spec.cameras, "image_size": spec.image_size}
-    kw["point_cloud"] = spec.point_cloud
-    return make(task, max_steps=max_steps, **kw), make(task, **kw)
+    return make(
+        task,
+        role_config=role_config,
+        cameras=spec.cameras,
+        image_size=spec.image_size,
+        point_cloud=spec.point_cloud,
+        **kw,
+    )
 
 
 def expert_handoff(

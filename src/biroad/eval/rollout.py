@@ -23,6 +23,7 @@ import json
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -131,8 +132,18 @@ class EpisodeRunner:
             )
         return self._envs[key]
 
-    def run(self, task: str, role_config: str, seed: int, *, video: str | None = None) -> dict[str, Any]:
-        """Play episode ``(task, role_config, seed)``; film it to ``video`` (.mp4) if given."""
+    def run(
+        self,
+        task: str,
+        role_config: str,
+        seed: int,
+        *,
+        video: str | None = None,
+        on_step: Callable[[int, np.ndarray, dict[str, np.ndarray], dict[str, Any]], None] | None = None,
+    ) -> dict[str, Any]:
+        """Play episode ``(task, role_config, seed)``; film it to ``video`` (.mp4) if given. ``on_step(step, action,
+        obs, info)`` is called after each keypose is executed (a diagnostic's look at the episode; it changes
+        nothing in it)."""
         from biroad import constants as C
 
         policy, env = self.policy, self.env(task, role_config)
@@ -148,6 +159,8 @@ class EpisodeRunner:
             for step in range(self.max_steps):
                 action = predict_keypose(policy, obs, history, env.instruction, seed, step)
                 obs, _, terminated, truncated, info = env.step(action)
+                if on_step is not None:
+                    on_step(step, action, obs, info)
                 history.append(obs[C.PROPRIO])
                 steps = step + 1
                 success, failure = info["success"], info["failure_reason"]
