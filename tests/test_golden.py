@@ -94,6 +94,9 @@ def _numbers(tiny_store: Path, tmp: Path) -> dict:
         for rc in ("base", "reversed")
         for r in closed_loop_drift(policy, "handover", rc, episodes=2, max_steps=6)
     ]
+    # the rows' pointing fields came after the golden file; the debug preset does not point, so they are None
+    pointing = [k for k in drift[0] if k.endswith(("_anchor_cm", "_offset_cm"))]
+    assert len(pointing) == 4 and all(r.pop(k) is None for r in drift for k in pointing)
     return {
         "weights_sha256": {"model": _weights_digest(ckpt / "model.safetensors")},
         "best": json.loads((run / "best.json").read_text()),

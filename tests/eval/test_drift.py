@@ -11,6 +11,7 @@ import torch
 from biroad.cli.main import main
 from biroad.data import eval_episodes
 from biroad.eval.drift import (
+    DriftStep,
     closed_loop_drift,
     drift_table,
     expert_handoff,
@@ -19,6 +20,9 @@ from biroad.eval.drift import (
     first_moves,
     first_moves_table,
     handoff_table,
+    offset_binding,
+    pointing_offsets,
+    pointing_table,
 )
 from biroad.sim import run_expert
 from tests.helpers import ScriptedPolicy
@@ -255,3 +259,59 @@ def test_grasps_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, t
     assert row["seed"] == eval_episodes("handover", "reversed", 1)[0] and len(row["holds"]) == 2
     assert row["expert_step"][0] is not None and row["expert_step"][1] is not None  # both arms hold the item
     assert main([*args, "--max-steps", "3", "--out", str(out)]) == 2 and "--overwrite" in capsys.readouterr().err
+
+
+def test_pointing_splits_each_position_into_anchor_and_offset_in_both_predictions():
+    from biroad.policies import make_policy
+    from tests.helpers import INSTRUCTIONS, fitted
+
+    torch.manual_seed(0)
+    policy = make_policy("flow_actor", "debug", instructions=INSTRUCTIONS, position_anchor=True, image_size=32)
+    policy = fitted(policy).eval()
+    rows = closed_loop_drift(policy, "handover", "reversed", episodes=1, max_steps=2)
+    assert [r.step for r in rows] == [0, 1]
+    for r in rows:
+        for mode in ("teacher_forced", "closed_loop"):
+            anchor, offset = getattr(r, f"{mode}_anchor_cm"), getattr(r, f"{mode}_offset_cm")
+            # anchor - keypose + offset is the prediction's error, whose length the row gives
+            error = np.add(anchor, offset)
+            assert np.linalg.norm(error, axis=-1) == pytest.approx(getattr(r, f"{mode}_cm"), abs=1e-3)
+    np.testing.assert_allclose(rows[0].closed_loop_offset_cm, rows[0].teacher_forced_offset_cm, atol=1e-4)  # one obs
+    assert policy._pointing is None
+    expert = run_expert("handover", role_config="base", seed=eval_episodes("handover", "base", 1)[0])
+    scripted = closed_loop_drift(_Replay(expert.keyposes, 0.0), "handover", "base", episodes=1, max_steps=1)
+    assert scripted[0].closed_loop_anchor_cm is None  # a policy that does not point: nothing to split
+    assert "does not point" in pointing_table(scripted)
+
+
+def _pointed(rc: str, step: int, offsets: tuple) -> DriftStep:
+    zero = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    kw = {f"{m}_{part}": (zero if part == "anchor_cm" else offsets) for m in ("teacher_forced", "closed_loop")
+          for part in ("anchor_cm", "offset_cm")}  # fmt: skip
+    return DriftStep("sweep_to_dustpan", rc, 1, step, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), **kw)
+
+
+def test_offset_binding_tells_an_arms_own_offset_from_its_roles_mirrored():
+    base = _pointed("base", 0, ((1.0, 2.0, 0.0), (0.0, -5.0, 3.0)))
+    # reversed: the left arm adds the right arm's base offset mirrored (its role's), the right arm its own
+    rev = _pointed("reversed", 0, ((0.0, 5.0, 3.0), (0.0, -5.0, 3.0)))
+    alike = _pointed("base", 1, ((0.0, 1.0, 0.0), (0.0, -1.5, 0.0)))  # mirrored, 0.5 cm apart: no answer
+    rev_alike = _pointed("reversed", 1, ((0.0, 1.0, 0.0), (0.0, -1.0, 0.0)))
+    binding = offset_binding(pointing_offsets([base, rev, alike, rev_alike]))
+    apart = float(np.linalg.norm(np.subtract((1.0, 2.0, 0.0), (0.0, 5.0, 3.0))))
+    assert binding["sweep_to_dustpan", "closed_loop", 0, 0] == pytest.approx((apart, 1.0))
+    assert binding["sweep_to_dustpan", "closed_loop", 0, 1] == pytest.approx((apart, 0.0))
+    assert binding["sweep_to_dustpan", "teacher_forced", 1, 0] == pytest.approx((0.5, None))
+    table = pointing_table([base, rev, alike, rev_alike])
+    assert "| sweep_to_dustpan | k0 | left | 4.4 | 1.00 | 1.00 |" in table
+    assert "| sweep_to_dustpan | k1 | right | 0.5 | — | — |" in table
+
+
+def test_pointing_cli_on_a_checkpoint_writes_json_and_never_overwrites(tiny_run, tmp_path, capsys):
+    out = tmp_path / "pointing.json"
+    args = ["pointing", str(tiny_run), "--tasks", "handover", "--episodes", "1", "--max-steps", "1"]
+    assert main([*args, "--out", str(out)]) == 0
+    assert "does not point" in capsys.readouterr().out  # the debug preset does not
+    assert [r["closed_loop_offset_cm"] for r in json.loads(out.read_text())] == [None, None]
+    assert main([*args, "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err

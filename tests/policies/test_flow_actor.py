@@ -151,6 +151,29 @@ def test_position_anchor_points_at_what_the_policy_sees():
     assert "anchor_keys" not in plain.encode(batch)
 
 
+def test_pointing_records_the_last_steps_anchor_and_position_and_changes_no_prediction():
+    torch.manual_seed(0)
+    policy = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS, position_anchor=True)).eval()
+    batch = synthetic_batch(policy)
+    plain = policy.predict(batch, generator=torch.Generator().manual_seed(3))
+    with policy.pointing() as pointed:
+        out = policy.predict(batch, generator=torch.Generator().manual_seed(3))
+        assert set(pointed) == {"anchor", "position"} and pointed["anchor"].shape == (len(out), 2, 3)
+        torch.testing.assert_close(out, plain, atol=0, rtol=0)  # recording changes nothing
+        # the last Euler step lands on the clean position the last step predicts: the one recorded
+        torch.testing.assert_close(pointed["position"], out[:, 0, :, :3], atol=1e-5, rtol=1e-5)
+        assert (pointed["position"] - pointed["anchor"]).abs().max() > 0  # an offset is added
+        with torch.no_grad():  # without an offset the position is the anchor
+            policy.pos_out[-1].weight.zero_()
+            policy.pos_out[-1].bias.zero_()
+        policy.predict(batch)
+        torch.testing.assert_close(pointed["position"], pointed["anchor"])
+    assert policy._pointing is None  # nothing is recorded after the block
+    plain_policy = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS))
+    with pytest.raises(ValueError, match="position_anchor is off"), plain_policy.pointing():
+        pass
+
+
 def test_proprio_context_puts_the_proprio_tokens_beside_the_scene_with_the_same_weights():
     torch.manual_seed(0)
     plain = fitted(make_policy("flow_actor", "debug", instructions=INSTRUCTIONS)).eval()

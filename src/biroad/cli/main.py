@@ -340,6 +340,15 @@ def _drift(args: argparse.Namespace) -> int:
     return _over_episodes(args, rows_of, drift_table)
 
 
+def _pointing(args: argparse.Namespace) -> int:
+    from biroad.eval.drift import closed_loop_drift, pointing_table
+
+    def rows_of(policy, task: str, rc: str) -> list:
+        return closed_loop_drift(policy, task, rc, episodes=args.episodes, max_steps=args.max_steps)
+
+    return _over_episodes(args, rows_of, pointing_table)
+
+
 def _handoff(args: argparse.Namespace) -> int:
     from biroad.eval.drift import expert_handoff, handoff_table
 
@@ -877,6 +886,16 @@ COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None], C
         "drifted from the expert's path.",
         lambda p: _diagnostic_args(p, episodes=5, out_help="also write the per-step rows as JSON here"),
         _drift,
+    ),
+    "pointing": (
+        "where a pointing flow actor's positions come from: anchor and offset, and whose the offset is",
+        "For evaluation episodes, teacher-forced and in closed loop (as drift), split each arm's predicted position "
+        "(a flow actor with position_anchor, the cpu preset's) into its anchor, the attention-weighted scene point, "
+        "and the offset its head adds; per step, the means against the expert's keypose; and on the reversed "
+        "configuration whether each arm's offset is its own base one (bound to the arm) or that of the role it now "
+        "has, mirrored (bound to the role). --max-steps 4 keeps to the first keyposes.",
+        lambda p: _diagnostic_args(p, episodes=10, out_help="also write the per-step rows as JSON here"),
+        _pointing,
     ),
     "handoff": (
         "success of a checkpoint when the expert plays the first k keyposes of each episode",

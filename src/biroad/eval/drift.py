@@ -34,6 +34,14 @@ those that succeed (``biroad grasps``)::
     rows = first_grasps(load_policy("runs/x"), "sweep_to_dustpan", "reversed", episodes=20)
     print(first_grasps_table(rows))
 
+For a policy that points at positions (the flow actor's ``position_anchor``), ``closed_loop_drift``'s rows also
+split each prediction's position into its anchor and the offset added to it, and ``offset_binding`` asks of the
+reversed configuration whether an arm's offset is its own base one or that of the role it now has
+(``biroad pointing``)::
+
+    rows = closed_loop_drift(load_policy("runs/x"), "sweep_to_dustpan", "reversed", episodes=10, max_steps=4)
+    print(pointing_table(rows))
+
 The closed loop uses the evaluation's seeds, noise and step limit, so it is the episode ``biroad eval``
 rolls out. Steps are compared by index: once a closed loop repeats or skips a keypose, its later steps no
 longer line up with the expert's. Each row therefore also names the expert step whose keypose the closed-loop
@@ -43,6 +51,7 @@ ahead of the expert, and the distance to the nearest keypose says how far off it
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections import Counter, defaultdict
 from collections.abc import Sequence
@@ -54,6 +63,7 @@ import numpy as np
 
 from biroad.constants import DEFAULT_MAX_STEPS
 from biroad.eval.rollout import EpisodeRunner, predict_chunk, predict_keypose
+from biroad.roles import ARMS
 
 __all__ = [
     "DriftStep",
@@ -68,7 +78,13 @@ __all__ = [
     "first_moves",
     "first_moves_table",
     "handoff_table",
+    "offset_binding",
+    "pointing_offsets",
+    "pointing_table",
 ]
+
+
+Offset = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -91,6 +107,12 @@ class DriftStep:
     # (a grasp that did not take shows here before it shows in the distances)
     holding: tuple[bool, bool] = (False, False)
     expert_holding: tuple[bool, bool] = (False, False)
+    # for a policy that points at positions (the flow actor's ``position_anchor``), per prediction and arm: its
+    # anchor minus the expert's keypose, and the offset the head adds to it, x / y / z (world), cm; else None
+    teacher_forced_anchor_cm: tuple[Offset, Offset] | None = None
+    teacher_forced_offset_cm: tuple[Offset, Offset] | None = None
+    closed_loop_anchor_cm: tuple[Offset, Offset] | None = None
+    closed_loop_offset_cm: tuple[Offset, Offset] | None = None
 
     DISTANCES = ("teacher_forced_cm", "closed_loop_cm", "arm_drift_cm")
 
@@ -131,9 +153,6 @@ class FirstMove:
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "takes_other_part": self.takes_other_part}
-
-
-Offset = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -444,43 +463,66 @@ def closed_loop_drift(
     env, expert_env = _envs(policy, task, role_config, max_steps)
     predict = partial(predict_keypose, policy)
     rows: list[DriftStep] = []
+    points = getattr(getattr(policy, "config", None), "position_anchor", False)
     try:
-        for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
-            seen, instruction = [o[C.PROPRIO] for o in expert.observations], expert.instruction
-            obs, _ = env.reset(seed=seed)
-            policy.reset()
-            history = [obs[C.PROPRIO]] * policy.nhist
-            for k, target in enumerate(expert.keyposes):
-                forced = [seen[0]] * policy.nhist + seen[1 : k + 1]  # the expert's history up to step k
-                teacher = predict_chunk(policy, expert.observations[k], forced, instruction, seed, k)[0]
-                closed = predict(obs, history, instruction, seed, k)
-                to_each = np.linalg.norm(closed[None, :, :3] - expert.keyposes[:, :, :3], axis=-1).max(-1) * 100
-                arm_drift = _cm(obs[C.PROPRIO][:, :3] - seen[k][:, :3])  # where the arms are when predicting
-                obs, _, terminated, truncated, _ = env.step(closed)
-                history.append(obs[C.PROPRIO])
-                rows.append(
-                    DriftStep(
-                        task=task,
-                        role_config=role_config,
-                        seed=int(seed),
-                        step=k,
-                        teacher_forced_cm=_cm(teacher[:, :3] - target[:, :3]),
-                        closed_loop_cm=_cm(closed[:, :3] - target[:, :3]),
-                        teacher_forced_deg=_deg(teacher, target),
-                        closed_loop_deg=_deg(closed, target),
-                        arm_drift_cm=arm_drift,
-                        nearest_step=k if to_each[k] <= to_each.min() else int(to_each.argmin()),  # ties: own
-                        nearest_cm=float(to_each.min()),
-                        holding=_holds(obs),
-                        expert_holding=_holds(expert.observations[k + 1]),
+        with policy.pointing() if points else contextlib.nullcontext({}) as pointed:
+            for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
+                seen, instruction = [o[C.PROPRIO] for o in expert.observations], expert.instruction
+                obs, _ = env.reset(seed=seed)
+                policy.reset()
+                history = [obs[C.PROPRIO]] * policy.nhist
+                for k, target in enumerate(expert.keyposes):
+                    forced = [seen[0]] * policy.nhist + seen[1 : k + 1]  # the expert's history up to step k
+                    teacher = predict_chunk(policy, expert.observations[k], forced, instruction, seed, k)[0]
+                    teacher_parts = _pointing_parts(pointed, target)
+                    closed = predict(obs, history, instruction, seed, k)
+                    closed_parts = _pointing_parts(pointed, target)
+                    to_each = np.linalg.norm(closed[None, :, :3] - expert.keyposes[:, :, :3], axis=-1).max(-1) * 100
+                    arm_drift = _cm(obs[C.PROPRIO][:, :3] - seen[k][:, :3])  # where the arms are when predicting
+                    obs, _, terminated, truncated, _ = env.step(closed)
+                    history.append(obs[C.PROPRIO])
+                    rows.append(
+                        DriftStep(
+                            task=task,
+                            role_config=role_config,
+                            seed=int(seed),
+                            step=k,
+                            teacher_forced_cm=_cm(teacher[:, :3] - target[:, :3]),
+                            closed_loop_cm=_cm(closed[:, :3] - target[:, :3]),
+                            teacher_forced_deg=_deg(teacher, target),
+                            closed_loop_deg=_deg(closed, target),
+                            arm_drift_cm=arm_drift,
+                            nearest_step=k if to_each[k] <= to_each.min() else int(to_each.argmin()),  # ties: own
+                            nearest_cm=float(to_each.min()),
+                            holding=_holds(obs),
+                            expert_holding=_holds(expert.observations[k + 1]),
+                            teacher_forced_anchor_cm=teacher_parts[0],
+                            teacher_forced_offset_cm=teacher_parts[1],
+                            closed_loop_anchor_cm=closed_parts[0],
+                            closed_loop_offset_cm=closed_parts[1],
+                        )
                     )
-                )
-                if terminated or truncated:
-                    break
+                    if terminated or truncated:
+                        break
     finally:
         env.close()
         expert_env.close()
     return rows
+
+
+def _pointing_parts(pointed: dict[str, Any], target: np.ndarray) -> tuple[Any, Any]:
+    """The latest prediction's anchor minus ``target`` (``(2, 8)``) and its offset, per arm (cm, x / y / z); ``None,
+    None`` where nothing was recorded (a policy that does not point)."""
+    if not pointed:
+        return None, None
+    anchor, position = (pointed[k][0].double().cpu().numpy() for k in ("anchor", "position"))
+    return _offsets(anchor - target[:, :3]), _offsets(position - anchor)
+
+
+def _offsets(delta: np.ndarray) -> tuple[Offset, Offset]:
+    """Per-arm displacements ``(2, 3)``, m -> cm as tuples."""
+    (a, b) = (tuple(float(v) * 100 for v in row) for row in delta)
+    return (a[0], a[1], a[2]), (b[0], b[1], b[2])
 
 
 def _holds(obs: dict[str, np.ndarray]) -> tuple[bool, bool]:
@@ -538,3 +580,91 @@ def drift_table(rows: list[DriftStep]) -> str:
         "exactly when the expert's does (a grasp that did not take)"
     )
     return "\n".join(lines)
+
+
+_PREDICTIONS = ("teacher_forced", "closed_loop")  # the two predictions of a step, as the rows' field names begin
+_MIRROR_Y = np.array([1.0, -1.0, 1.0])  # a displacement's mirror image about y = 0
+
+
+def pointing_offsets(rows: Sequence[DriftStep]) -> dict[tuple[str, str, str, int, int], np.ndarray]:
+    """The mean anchor minus the expert's keypose and the mean offset, ``(2, 3)`` cm, over episodes, keyed by (task,
+    configuration, prediction: "teacher_forced" | "closed_loop", step, arm); rows without them (a policy that does
+    not point) are left out."""
+    found: dict[tuple[str, str, str, int, int], list[np.ndarray]] = defaultdict(list)
+    for r in rows:
+        for mode in _PREDICTIONS:
+            anchor, offset = getattr(r, f"{mode}_anchor_cm"), getattr(r, f"{mode}_offset_cm")
+            if anchor is None or offset is None:
+                continue
+            for arm in (0, 1):
+                found[r.task, r.role_config, mode, r.step, arm].append(np.array([anchor[arm], offset[arm]]))
+    return {key: np.mean(v, axis=0) for key, v in found.items()}
+
+
+def offset_binding(
+    means: dict[tuple[str, str, str, int, int], np.ndarray], *, apart_cm: float = 2.0
+) -> dict[tuple[str, str, int, int], tuple[float, float | None]]:
+    """Is an arm's offset on the reversed configuration the arm's or its role's? There each arm does the other's
+    base part, mirrored about y = 0, so its mean offset can be the same arm's in the base configuration (bound to
+    the arm) or the mirror image of the other arm's (bound to the role). Per (task, prediction, step, arm): how far
+    apart those two base offsets are (cm) and ``d_arm / (d_arm + d_role)``, the reversed offset's distances to
+    each: 0 the arm's, 1 the role's (``None`` where the two are less than ``apart_cm`` apart)."""
+    out: dict[tuple[str, str, int, int], tuple[float, float | None]] = {}
+    for (task, rc, mode, step, arm), rev in means.items():
+        own, other = (means.get((task, "base", mode, step, a)) for a in (arm, 1 - arm))
+        if rc != "reversed" or own is None or other is None:
+            continue
+        own_offset, role_offset = own[1], other[1] * _MIRROR_Y
+        apart = float(np.linalg.norm(own_offset - role_offset))
+        d_arm, d_role = (float(np.linalg.norm(rev[1] - o)) for o in (own_offset, role_offset))
+        out[task, mode, step, arm] = (apart, d_arm / (d_arm + d_role) if apart >= apart_cm else None)
+    return out
+
+
+def pointing_table(rows: list[DriftStep]) -> str:
+    """Markdown tables of where a pointing policy's positions come from: per task, configuration, step and arm the
+    mean anchor (minus the expert's keypose) and offset of the teacher-forced and the closed-loop prediction; then
+    per task, step and arm, the reversed offsets' binding (``offset_binding``)."""
+    means = pointing_offsets(rows)
+    if not means:
+        return "no pointing recorded: the policy does not point at positions (a flow actor with position_anchor does)"
+    episodes = Counter((r.task, r.role_config, r.step) for r in rows)
+    lines = [
+        "| task / config | step | arm | episodes | teacher-forced: anchor − keypose / offset, cm "
+        "| closed loop: anchor − keypose / offset, cm |",
+        "|---|---|---|---|---|---|",
+    ]
+    for task, rc, step, arm in sorted({(t, c, k, a) for t, c, _, k, a in means}, key=_pointing_order):
+        cells = [
+            "—" if (m := means.get((task, rc, mode, step, arm))) is None else f"{_xyz(m[0])} / {_xyz(m[1])}"
+            for mode in _PREDICTIONS
+        ]
+        lines.append(f"| {task} / {rc} | k{step} | {ARMS[arm]} | {episodes[task, rc, step]} | {' | '.join(cells)} |")
+    binding = offset_binding(means)
+    lines += [
+        "",
+        "| task | step | arm | base offsets apart, cm | binding, teacher-forced | binding, closed loop |",
+        "|---|---|---|---|---|---|",
+    ]
+    for task, step, arm in sorted({(t, k, a) for t, _, k, a in binding}, key=lambda x: (x[0], x[1], x[2])):
+        got = [binding.get((task, mode, step, arm)) for mode in _PREDICTIONS]
+        apart = next(g[0] for g in got if g is not None)
+        cells = ["—" if g is None or g[1] is None else f"{g[1]:.2f}" for g in got]
+        lines.append(f"| {task} | k{step} | {ARMS[arm]} | {apart:.1f} | {' | '.join(cells)} |")
+    lines += [
+        "",
+        "means over episodes (world x, y, z): the anchor, the attention-weighted scene point a position is placed "
+        "from, minus the expert's keypose, and the offset the head adds to it. binding: on the reversed "
+        "configuration, whether an arm's offset is its own base offset (0) or the mirror image of the base offset "
+        "of the arm whose role it now has (1); — where the two base offsets are under 2 cm apart",
+    ]
+    return "\n".join(lines)
+
+
+def _xyz(v: Sequence[float]) -> str:
+    return f"{v[0]:+.1f}, {v[1]:+.1f}, {v[2]:+.1f}"
+
+
+def _pointing_order(key: tuple[str, str, int, int]) -> tuple[str, int, int, int]:
+    task, rc, step, arm = key
+    return task, 0 if rc == "base" else 1, step, arm

@@ -22,9 +22,10 @@ The arm axis stays explicit: trajectory features are (B, 2, C), BiRoAD sees them
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import torch
@@ -116,6 +117,7 @@ class FlowActor(Policy):
         cfg = config
         c = cfg.embedding_dim
         self._fps_cache = PerObservationCache(64)  # training's scene samples per observation (``_scene_samples``)
+        self._pointing: dict[str, torch.Tensor] | None = None  # what ``pointing()`` records, while it does
         self.scene = SceneEncoder(cfg)
         # absolute position of each scene token, added to its features, so attention *values* carry
         # where things are (the rotary encoding only shapes *which* tokens are attended)
@@ -329,7 +331,25 @@ class FlowActor(Policy):
         logits = self.anchor_q(pos) @ enc["anchor_keys"].transpose(1, 2) / math.sqrt(pos.shape[-1])  # (B, 2, S)
         anchor = logits.softmax(-1) @ enc["anchor_xyz"]  # (B, 2, 3); keys and points are encoded once
         x1 = anchor + offset
+        if self._pointing is not None:  # each denoising step overwrites the last: a prediction leaves its final one
+            self._pointing.update(anchor=self._unnorm(anchor).detach(), position=self._unnorm(x1).detach())
         return (x1 - noisy_pos) / (1 - t).clamp(min=0.05)[:, None, None]
+
+    @contextlib.contextmanager
+    def pointing(self) -> Iterator[dict[str, torch.Tensor]]:
+        """Where each prediction points (``position_anchor``): within the block, after each prediction, the yielded
+        dict holds its last denoising step's ``anchor`` (the attention-weighted point) and the ``position`` it gives
+        with the offset the head adds, world coordinates ``(B, 2, 3)``; ``position - anchor`` is the offset. Nothing
+        else changes: the predictions are the same with it or without (``biroad drift --pointing``)."""
+        if not self.config.position_anchor:
+            raise ValueError(
+                "this flow actor does not point at positions (position_anchor is off): it has no anchor and offset"
+            )
+        self._pointing = recorded = {}
+        try:
+            yield recorded
+        finally:
+            self._pointing = None
 
     # -- the contract ------------------------------------------------------------------------------
 
