@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -167,3 +168,40 @@ def test_first_move_tells_an_arm_that_stays_from_one_that_sets_off(tiny_run, tin
     assert json.loads(out.read_text())["families"]["handover"] == json.loads(json.dumps(per))
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode != 0 and "exists" in again.stderr  # never over a file
+
+
+def test_wrist_turn_turns_each_rotation_to_the_twin_nearer_the_experts():
+    from biroad.data import eval_episodes
+    from biroad.sim import run_expert
+    from tests.helpers import ScriptedPolicy
+
+    wrist_turn = _script("wrist_turn")
+    q = np.array([0.3, -0.2, 0.5, 0.7]) / np.linalg.norm([0.3, -0.2, 0.5, 0.7])
+    twin = wrist_turn.quat_mul(q, wrist_turn.HALF_TURN)
+    assert abs(q @ twin) < 1e-12  # half a turn apart: a quaternion dot of 0
+    np.testing.assert_allclose(wrist_turn.quat_mul(q, np.array([0.0, 0.0, 0.0, 1.0])), q)  # the identity
+    assert wrist_turn.nearer_twin(q, twin)[1] and not wrist_turn.nearer_twin(q, q)[1]
+    np.testing.assert_allclose(abs(wrist_turn.nearer_twin(q, twin)[0] @ twin), 1.0)
+
+    seed = eval_episodes("pick_up_plate", "base", 1)[0]
+    expert = run_expert("pick_up_plate", role_config="base", seed=seed)
+
+    class HalfTurned(ScriptedPolicy):  # replays the expert with every wrist turned half a turn
+        def reset(self):
+            self.calls = 0
+            super().reset()
+
+        def predict(self, batch, generator=None):
+            keypose = expert.keyposes[min(self.calls, len(expert.keyposes) - 1)].copy()
+            for arm in (0, 1):
+                keypose[arm, 3:7] = wrist_turn.quat_mul(keypose[arm, 3:7], wrist_turn.HALF_TURN)
+            self.calls += 1
+            return torch.from_numpy(keypose)[None, None]
+
+    policy = HalfTurned()
+    [row] = wrist_turn.wrist_turns(policy, "pick_up_plate", "base", episodes=1)
+    assert row["seed"] == seed and row["plain"]["turned"] == 0
+    # turned back every step of the expert's path: the expert's own episode, which succeeds
+    assert row["turned"]["success"] and row["turned"]["turned"] == 2 * len(expert.keyposes)
+    assert "select_action" not in vars(policy) and "reset" not in vars(policy)  # the class's methods again
+    assert "| pick_up_plate / base | 1 |" in wrist_turn.table([row])
