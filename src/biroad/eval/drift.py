@@ -643,10 +643,11 @@ def pointing_table(rows: list[DriftStep]) -> str:
     binding = offset_binding(means)
     lines += [
         "",
-        "| task | step | arm | base offsets apart, cm | binding, teacher-forced | binding, closed loop |",
+        "| task | step | arm | base offsets apart (teacher-forced), cm | binding, teacher-forced "
+        "| binding, closed loop |",
         "|---|---|---|---|---|---|",
     ]
-    for task, step, arm in sorted({(t, k, a) for t, _, k, a in binding}, key=lambda x: (x[0], x[1], x[2])):
+    for task, step, arm in sorted({(t, k, a) for t, _, k, a in binding}):
         got = [binding.get((task, mode, step, arm)) for mode in _PREDICTIONS]
         apart = next(g[0] for g in got if g is not None)
         cells = ["—" if g is None or g[1] is None else f"{g[1]:.2f}" for g in got]
