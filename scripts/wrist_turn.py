@@ -48,13 +48,6 @@ def nearer_twin(q: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, bool]
     return q, False
 
 
-def _holds(obs: dict[str, np.ndarray]) -> tuple[bool, bool]:
-    """Whether each arm holds something: the last two entries of the observation's state."""
-    from biroad import constants as C
-
-    return tuple(bool(v) for v in obs[C.STATE][-2:] > 0.5)
-
-
 class _Turner:
     """Wraps a policy's ``select_action`` and ``reset`` for one episode: with ``expert`` keyposes set, each sent
     rotation becomes the twin nearer the expert's at that step."""
@@ -90,6 +83,7 @@ def wrist_turns(
     from biroad import constants as C
     from biroad import sim
     from biroad.data.seeds import eval_episodes
+    from biroad.eval.drift import FirstClosed
     from biroad.eval.rollout import EpisodeRunner
     from biroad.policies.checkpoint import load_policy
 
@@ -105,16 +99,11 @@ def wrist_turns(
                 continue
             row: dict[str, Any] = {"task": task, "role_config": role_config, "seed": int(seed)}
             for name, reference in (("plain", None), ("turned", expert.keyposes)):
-                first: list[bool | None] = [None, None]
-
-                def on_step(k: int, sent: np.ndarray, obs: dict[str, np.ndarray], info: Any, first=first) -> None:
-                    for arm, held in enumerate(_holds(obs)):
-                        if first[arm] is None and not sent[arm, 7] > 0.5:
-                            first[arm] = held
-
+                first = FirstClosed()
                 turner.expert, turner.turned = reference, 0
-                episode = runner.run(task, role_config, int(seed), on_step=on_step)
-                row[name] = {"success": bool(episode["success"]), "holds": first, "turned": turner.turned}
+                episode = runner.run(task, role_config, int(seed), on_step=first)
+                holds = [h if k is not None else None for k, h in zip(first.step, first.holds, strict=True)]
+                row[name] = {"success": bool(episode["success"]), "holds": holds, "turned": turner.turned}
             rows.append(row)
     finally:
         runner.close()

@@ -67,6 +67,7 @@ from biroad.roles import ARMS
 
 __all__ = [
     "DriftStep",
+    "FirstClosed",
     "FirstGrasp",
     "FirstMove",
     "Handoff",
@@ -191,9 +192,9 @@ def _closed(keypose: np.ndarray, arm: int) -> bool:
     return not keypose[arm, 7] > 0.5
 
 
-class _FirstClosed:
-    """An episode's ``on_step``: per arm, the first step that sends it closed, where to, and whether it then held
-    something."""
+class FirstClosed:
+    """An episode's ``on_step`` (``EpisodeRunner.run``): per arm, the first step that sends it closed (``step``),
+    where to (``at``), and whether it then held something (``holds``)."""
 
     def __init__(self) -> None:
         self.step: list[int | None] = [None, None]
@@ -217,7 +218,7 @@ def first_grasps(
     rows: list[FirstGrasp] = []
     try:
         for seed, expert in _expert_paths(task, role_config, episodes, expert_env):
-            first = _FirstClosed()
+            first = FirstClosed()
             episode = runner.run(task, role_config, seed, on_step=first)
             step, at, holds = first.step, first.at, first.holds
             held_by_expert = [_holds(o) for o in expert.observations[1:]]  # after each of its steps
