@@ -69,6 +69,14 @@ def test_report_sets_two_studies_of_the_same_methods_side_by_side_with_a_tag(tmp
     # the files may come after the options too
     assert main(["report", str(a), "--tag", str(b), "longer", str(b), "--paired", method, f"{method} [longer]"]) == 0
     assert capsys.readouterr().out == out
+    # --paired again: every pair's rows in the one table, in the order given
+    other = results.methods()[1]
+    assert main([*args, "--paired", method, other]) == 0
+    both = capsys.readouterr().out
+    assert both.index(f"| {method} [longer] − {method} |") < both.index(f"| {other} − {method} |")
+    assert both.count("| Paired difference |") == 1
+    assert main([*args, "--paired", method, "no such method"]) == 2
+    assert "no composition has both" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["report", str(a), "--no-such-option"])
     assert main(["report", str(a), "--tag", str(tmp_path / "other.json"), "x"]) == 2

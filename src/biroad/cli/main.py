@@ -56,11 +56,13 @@ def _report(args: argparse.Namespace) -> int:
     if args.paired:
         from biroad.eval.paired import paired_difference, paired_table
 
-        a, b = args.paired
-        comps = [c for c in results.compositions() if results.has(a, c) and results.has(b, c)]
-        if not comps:
-            raise ValueError(f"no composition has both {a!r} and {b!r}; methods: {results.methods()}")
-        print(paired_table([paired_difference(results, a, b, c) for c in comps]))
+        rows = []
+        for a, b in args.paired:  # --paired A B, given once or more: one table, a pair's compositions together
+            comps = [c for c in results.compositions() if results.has(a, c) and results.has(b, c)]
+            if not comps:
+                raise ValueError(f"no composition has both {a!r} and {b!r}; methods: {results.methods()}")
+            rows += [paired_difference(results, a, b, c) for c in comps]
+        print(paired_table(rows))
     if args.out is not None:
         written = write_report(results, args.out, show_ci=show_ci, plot=not args.no_plot)
         print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
@@ -515,8 +517,10 @@ def _report_args(p: argparse.ArgumentParser) -> None:
         "--paired",
         nargs=2,
         metavar=("A", "B"),
+        action="append",
         default=None,
-        help="also print B - A per composition with a paired bootstrap interval (same episodes)",
+        help="also print B - A per composition with a paired bootstrap interval (same episodes); give it again "
+        "for more pairs, one table",
     )
     p.add_argument(
         "--tag",
