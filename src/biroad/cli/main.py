@@ -54,15 +54,10 @@ def _report(args: argparse.Namespace) -> int:
     print(summary_table(results, fmt=args.format, show_ci=show_ci))
     print(per_task_table(results, fmt=args.format))
     if args.paired:
-        from biroad.eval.paired import paired_difference, paired_table
+        from biroad.eval.paired import paired_differences, paired_table
 
-        rows = []
-        for a, b in args.paired:  # --paired A B, given once or more: one table, a pair's compositions together
-            comps = [c for c in results.compositions() if results.has(a, c) and results.has(b, c)]
-            if not comps:
-                raise ValueError(f"no composition has both {a!r} and {b!r}; methods: {results.methods()}")
-            rows += [paired_difference(results, a, b, c) for c in comps]
-        print(paired_table(rows))
+        # --paired A B, given once or more: one table, a pair's compositions together
+        print(paired_table(paired_differences(results, args.paired, strict=True)))
     if args.out is not None:
         written = write_report(results, args.out, show_ci=show_ci, plot=not args.no_plot)
         print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)

@@ -157,15 +157,24 @@ def base_pairs(methods: Sequence[str]) -> list[tuple[str, str]]:
     return [(m.split(" + ")[0], m) for m in methods if " + " in m and m.split(" + ")[0] in have]
 
 
+def paired_differences(
+    results: Results, pairs: Sequence[tuple[str, str]], *, strict: bool = False, **kwargs: Any
+) -> list[PairedDifference]:
+    """``paired_difference`` of each ``(a, b)`` of ``pairs`` in their order, under each composition both have (the
+    results' order); a pair with none is skipped, or with ``strict`` a ValueError that names the methods there are.
+    Records without per-episode outcomes are a ValueError."""
+    out: list[PairedDifference] = []
+    for a, b in pairs:
+        comps = [c for c in results.compositions() if results.has(a, c) and results.has(b, c)]
+        if strict and not comps:
+            raise ValueError(f"no composition has both {a!r} and {b!r}; methods: {results.methods()}")
+        out += [paired_difference(results, a, b, c, **kwargs) for c in comps]
+    return out
+
+
 def paired_against_bases(results: Results, **kwargs: Any) -> list[PairedDifference]:
-    """``paired_difference`` of every ``base_pairs`` pair of ``results``, under each composition both have, the
-    compositions in the results' order; records without per-episode outcomes are a ValueError."""
-    return [
-        paired_difference(results, a, b, c, **kwargs)
-        for a, b in base_pairs(results.methods())
-        for c in results.compositions()
-        if results.has(a, c) and results.has(b, c)
-    ]
+    """``paired_differences`` of every ``base_pairs`` pair of ``results``."""
+    return paired_differences(results, base_pairs(results.methods()), **kwargs)
 
 
 def paired_table(diffs: list[PairedDifference]) -> str:
